@@ -1,0 +1,5 @@
+"""textaff: text-driven affordance tuples (contact heatmaps + manipulation trajectories)
+from egocentric video."""
+
+__version__ = "0.1.0"
+SCHEMA_VERSION = 1

@@ -1,0 +1,158 @@
+"""Frozen configuration: one dataclass per stage, a run config that holds them, YAML presets,
+dotted CLI overrides, and the config hash that guards a run folder."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+@dataclass(frozen=True)
+class FramesConfig:
+    width: int = 456  # sampled frame size; every coordinate in a tuple is in these pixels
+    height: int = 256
+    fps: float = 10.0  # sampling rate between t_obs and t_inter (homography chain)
+    track_fps: float = 15.0  # sampling rate of the tracking window after t_inter
+    track_seconds: float = 1.0  # tracking window length (the paper: 1 s)
+    max_span_seconds: float = 30.0  # clips with t_inter - t_obs longer than this are refused
+
+
+@dataclass(frozen=True)
+class ClassifyConfig:
+    backend: str = "offline"  # registry name: "offline" | "openai"
+    base_url: str | None = None  # OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
+    model: str | None = None
+    api_key_env: str = "TEXTAFF_LLM_API_KEY"  # the key is read from this variable, never stored
+    prompt_file: str = "classify_v1.yaml"  # under configs/prompts or the package prompts
+    timeout_s: float = 30.0
+    max_retries: int = 3
+    concurrency: int = 4
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    backend: str = "auto"  # "auto" (source detections if present, else offline) | "file" | "offline"
+    hand_threshold: float = 0.5
+    object_threshold: float = 0.5
+
+
+@dataclass(frozen=True)
+class HomographyConfig:
+    feature: str = "sift"  # "sift" | "orb" | "surf" (when the OpenCV build has it)
+    n_features: int = 3000
+    ratio: float = 0.75  # Lowe ratio test
+    method: str = "magsac"  # "ransac" | "magsac" | "usac_default" | "usac_accurate" | "lmeds"
+    reproj_px: float = 1.0  # RANSAC inlier threshold
+    stride: int = 1  # link every `stride` sampled frames
+    min_inliers: int = 25  # a link with fewer inliers is broken
+    max_corner_shift: float = 0.5  # fraction of the image diagonal a link may move a corner
+    policy: str = "skip"  # broken link: "skip" (bridge to the next frame) | "fail" (fail the clip)
+    max_skips: int = 3
+    refine_direct: bool = True  # refine the chain by matching warped F_inter to F_obs directly
+    mask_moving: bool = True  # mask hand and manipulated-object boxes out of feature detection
+    mask_pad: int = 8  # pixels added around masked boxes
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    max_components: int = 4  # GMM components chosen by BIC up to this
+    n_samples: int = 100  # points sampled from the GMM
+    sigma_px: float = 6.0  # Gaussian blur of the sampled points
+    min_pixels: int = 20  # a smaller hand-object intersection fails the clip
+    max_fit_points: int = 2000  # contact pixels used to fit the GMM (subsampled, seeded)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    backend: str = "lk"  # "lk" (offline Lucas-Kanade) | "cotracker"
+    max_points: int = 200
+    win_size: int = 21
+    levels: int = 3
+    fb_threshold_px: float = 1.0  # forward-backward consistency
+    min_points: int = 6
+    checkpoint: str | None = None  # CoTracker checkpoint path
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    n_starts: int = 12
+    loss: str = "soft_l1"  # robust loss for scipy.optimize.least_squares
+    f_scale_px: float = 2.0
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    seed: int = 0
+    shard_size: int = 16
+    max_error_rate: float = 1.0  # a shard whose failed share is above this gets no done marker
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    classify: ClassifyConfig = field(default_factory=ClassifyConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    homography: HomographyConfig = field(default_factory=HomographyConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def hash(self) -> str:
+        """Stable hash of everything that changes the rows a build writes."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in fields:
+            raise ConfigError(f"unknown config key {where}{key!r}; known: {sorted(fields)}")
+        f = fields[key]
+        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
+        if sub is not None and dataclasses.is_dataclass(sub):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config key {where}{key} must be a mapping")
+            kwargs[key] = _build(sub, value, f"{where}{key}.")
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+    """Read a YAML preset (or the defaults) and apply dotted overrides like
+    {"homography.feature": "orb"}. Unknown keys are errors, not silently ignored."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file not found: {p}")
+        loaded = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{p}: top level must be a mapping")
+        data = loaded
+    for k, v in (overrides or {}).items():
+        _set_dotted(data, k, v)
+    return _build(RunConfig, data, "")
+
+
+def config_from_dict(data: dict[str, Any]) -> RunConfig:
+    return _build(RunConfig, data, "")

@@ -1,0 +1,144 @@
+"""Typed records at the seams between sources, stages, the runner and the writers.
+
+Coordinates are pixels of the *sampled* frames (the configured output size), x right, y down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in pixels: (x1, y1) top-left, (x2, y2) bottom-right."""
+
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+
+    def as_array(self) -> np.ndarray:  # (4,)
+        return np.array([self.x1, self.y1, self.x2, self.y2], dtype=np.float64)
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (0.5 * (self.x1 + self.x2), 0.5 * (self.y1 + self.y2))
+
+    @property
+    def area(self) -> float:
+        return max(0.0, self.x2 - self.x1) * max(0.0, self.y2 - self.y1)
+
+    def scaled(self, sx: float, sy: float) -> "Box":
+        return Box(self.x1 * sx, self.y1 * sy, self.x2 * sx, self.y2 * sy)
+
+
+@dataclass(frozen=True)
+class Hand:
+    box: Box
+    score: float
+    side: str  # "left" | "right"
+    state: str  # "none" | "self" | "other" | "portable" | "stationary"
+    offset: tuple[float, float] = (0.0, 0.0)  # hand centre -> object centre, pixels
+
+
+@dataclass(frozen=True)
+class DetObject:
+    box: Box
+    score: float
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """Hand-object detections of one video frame (pixels of the frame they were scaled to)."""
+
+    frame: int  # frame index in the video's own numbering (see ClipRef.frame_base)
+    hands: tuple[Hand, ...] = ()
+    objects: tuple[DetObject, ...] = ()
+
+
+@dataclass(frozen=True)
+class ClipRef:
+    """What a source yields: one narrated clip, everything needed to locate its frames."""
+
+    clip_id: str
+    source: str  # "epic" | "ego4d" | "local"
+    video_id: str
+    video_path: str  # a video file, or a folder of extracted frames
+    narration: str
+    context: tuple[str, ...]  # up to two preceding narrations of the same video, oldest first
+    t_obs: float  # seconds
+    t_inter: float  # seconds
+    fps: float | None = None  # known frame rate (e.g. EPIC video_info); None = read from the container
+    verb: str | None = None
+    noun: str | None = None
+    detections_path: str | None = None  # detections file for this video, if the source has one
+    detections_format: str | None = None  # "jsonl" | "epic_pkl" | "doh_npz"
+    frame_base: int = 0  # index of the first frame (1 for EPIC frame folders / detections)
+    frame_pattern: str = "frame_{:010d}.jpg"  # used when video_path is a folder
+
+
+@dataclass
+class ErrorRecord:
+    """A failed clip, as a value: which stage, what kind, why."""
+
+    clip_id: str
+    stage: str
+    error_type: str
+    message: str
+    attempt: int = 0
+
+
+class ClipError(Exception):
+    """Raised inside a stage to fail one clip with a typed reason (becomes an ErrorRecord)."""
+
+    def __init__(self, error_type: str, message: str):
+        super().__init__(message)
+        self.error_type = error_type
+        self.message = message
+
+
+@dataclass
+class ClipState:
+    """Carried from stage to stage for one clip. Each stage fills its own fields."""
+
+    ref: ClipRef
+    seed: int
+    # classify
+    interaction: str | None = None  # "hand" | "tool"
+    tool: str | None = None
+    classify_source: str | None = None
+    # frames (filled by the runner's frame access before detect)
+    frames: list[np.ndarray] = field(default_factory=list)  # each (H, W, 3) uint8 RGB
+    frame_indices: list[int] = field(default_factory=list)  # video frame index of each entry
+    frame_times: list[float] = field(default_factory=list)  # seconds of each entry
+    i_obs: int = 0  # position of F_obs in frames
+    i_inter: int = 0  # position of F_inter in frames
+    i_end: int = 0  # position of the last tracking frame (t_inter + track window)
+    # detect
+    detections: list[FrameDetections] = field(default_factory=list)  # one per frames entry
+    hand_box: Box | None = None  # the interacting hand in F_inter
+    object_box: Box | None = None  # the manipulated object in F_inter
+    # homography: H_to_obs[k] maps pixels of frames[k] into F_obs, for every k used
+    H_to_obs: dict[int, np.ndarray] = field(default_factory=dict)  # k -> (3, 3)
+    # contact
+    contact_mask: np.ndarray | None = None  # (H, W) bool, in F_inter
+    contact_points_inter: np.ndarray | None = None  # (N, 2) in F_inter
+    contact_points: np.ndarray | None = None  # (N, 2) in F_obs
+    heatmap: np.ndarray | None = None  # (H, W) float32 in [0, 1], in F_obs
+    # track
+    track_inter: np.ndarray | None = None  # (T, 2) contact point in each tracking frame's own pixels
+    trajectory: np.ndarray | None = None  # (T, 2) projected into F_obs
+    trajectory_t: np.ndarray | None = None  # (T,) in [0, 1]
+    # fit
+    traj_params: dict[str, float] | None = None
+    quality: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of the sampled frames."""
+        h, w = self.frames[0].shape[:2]
+        return (w, h)
