@@ -1,0 +1,93 @@
+"""Creating or re-opening a run folder: the resolved config (refused if it changed), the frozen
+manifest of shards, and the frozen clip refs the workers read."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import yaml
+
+from . import __version__
+from .config import RunConfig
+from .io.atomic import write_text
+from .io.layout import RunLayout
+from .io.parquet import write_table
+from .runner import refs_table
+from .sources.base import get_source
+
+log = logging.getLogger(__name__)
+
+
+class RunMismatch(RuntimeError):
+    """A rerun into an existing run folder with a different config or source."""
+
+
+@dataclass(frozen=True)
+class BuildSpec:
+    """Everything that decides which rows a run holds."""
+
+    source: str
+    root: str
+    source_options: dict[str, Any] = field(default_factory=dict)
+    limit: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"source": self.source, "root": self.root,
+                "source_options": dict(sorted(self.source_options.items())), "limit": self.limit}
+
+
+def _identity(cfg: RunConfig, spec: BuildSpec) -> dict[str, Any]:
+    return {"config": cfg.to_dict(), "build": spec.to_dict()}
+
+
+def open_run(out: str | Path, cfg: RunConfig, spec: BuildSpec) -> tuple[RunLayout, str, bool]:
+    """Create the run folder, or check that an existing one was made with the same config and
+    source. Returns (layout, config hash, created)."""
+    layout = RunLayout(Path(out))
+    config_hash = cfg.hash()
+    if layout.config.is_file():
+        doc = yaml.safe_load(layout.config.read_text())
+        old = {"config": doc.get("config"), "build": doc.get("build")}
+        if doc.get("config_hash") != config_hash or old != _identity(cfg, spec):
+            diffs = _diff(old, _identity(cfg, spec))
+            raise RunMismatch(
+                f"{layout.root} was built with a different config or source ({'; '.join(diffs[:5])}); "
+                "use a new --out folder, or rerun with the original settings")
+        created = False
+    else:
+        layout.root.mkdir(parents=True, exist_ok=True)
+        doc = {"textaff_version": __version__, "config_hash": config_hash, **_identity(cfg, spec)}
+        write_text(layout.config, yaml.safe_dump(doc, sort_keys=True))
+        created = True
+    layout.make_dirs()
+    if not layout.manifest.is_file():
+        _freeze_manifest(layout, cfg, spec)
+    return layout, config_hash, created
+
+
+def _freeze_manifest(layout: RunLayout, cfg: RunConfig, spec: BuildSpec) -> None:
+    source = get_source(spec.source)(Path(spec.root), **spec.source_options)
+    source.validate()
+    refs = source.clips()
+    if spec.limit is not None:
+        refs = refs[: spec.limit]
+    size = max(1, int(cfg.shard_size))
+    shard_ids = [i // size for i in range(len(refs))]
+    # clips.parquet first: the manifest's presence means both are complete.
+    write_table(refs_table(refs), layout.clips)
+    write_table(pa.table({"shard_id": pa.array(shard_ids, pa.int32()),
+                          "clip_id": pa.array([r.clip_id for r in refs], pa.string())}), layout.manifest)
+    log.info("manifest frozen: %d clips in %d shards", len(refs), len(set(shard_ids)))
+
+
+def _diff(a: Any, b: Any, path: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+        return out
+    return [] if a == b else [f"{path}: {a!r} -> {b!r}"]

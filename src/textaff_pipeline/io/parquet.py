@@ -1,0 +1,196 @@
+"""Parquet schema v1 of the tuples (the public contract) and of the error rows.
+
+Coordinates are pixels of the stored F_obs image (x right, y down); `trajectory_t` runs 0..1
+over the tracking window; angles are radians. `image` is JPEG bytes of F_obs (RGB), `heatmap`
+8-bit single-channel PNG bytes of the same size (0..255 = 0..1).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .. import SCHEMA_VERSION
+from ..types import ClipState, ErrorRecord
+from .atomic import atomic_path
+
+_points = pa.list_(pa.list_(pa.float32()))
+
+TUPLE_SCHEMA = pa.schema(
+    [
+        ("clip_id", pa.string()),
+        ("source", pa.string()),
+        ("video_id", pa.string()),
+        ("narration", pa.string()),
+        ("context", pa.list_(pa.string())),
+        ("verb", pa.string()),
+        ("noun", pa.string()),
+        ("interaction", pa.string()),
+        ("tool", pa.string()),
+        ("t_obs", pa.float64()),
+        ("t_inter", pa.float64()),
+        ("frame_obs", pa.int64()),
+        ("frame_inter", pa.int64()),
+        ("image", pa.binary()),
+        ("width", pa.int32()),
+        ("height", pa.int32()),
+        ("heatmap", pa.binary()),
+        ("contact_points", _points),
+        ("trajectory", _points),
+        ("trajectory_t", pa.list_(pa.float32())),
+        ("traj_x0", pa.float64()),
+        ("traj_y0", pa.float64()),
+        ("traj_theta", pa.float64()),
+        ("traj_a", pa.float64()),
+        ("traj_psi", pa.float64()),
+        ("traj_b", pa.float64()),
+        ("traj_phi", pa.float64()),
+        ("traj_rmse", pa.float64()),
+        # quality figures
+        ("hom_inliers", pa.list_(pa.int32())),  # inliers of each link along the chain F_inter -> F_obs
+        ("hom_refined", pa.bool_()),  # the chain was refined by a direct F_inter -> F_obs match
+        ("hom_reproj_px", pa.float64()),  # inlier RMSE of the last (refinement or chain) link
+        ("hom_skipped", pa.int32()),  # frames bridged over by the skip policy
+        ("gmm_components", pa.int32()),
+        ("gmm_loglik", pa.float64()),  # mean log-likelihood of the contact pixels under the GMM
+        ("contact_pixels", pa.int32()),
+        ("track_points", pa.int32()),  # points tracked at the start of the window
+        ("track_valid", pa.float32()),  # share of window frames with a valid contact-point estimate
+        ("flags", pa.list_(pa.string())),
+        ("classify_source", pa.string()),
+        ("detect_source", pa.string()),
+        ("schema_version", pa.int32()),
+    ],
+    metadata={b"textaff_schema_version": str(SCHEMA_VERSION).encode()},
+)
+
+ERROR_SCHEMA = pa.schema(
+    [
+        ("clip_id", pa.string()),
+        ("stage", pa.string()),
+        ("error_type", pa.string()),
+        ("message", pa.string()),
+        ("attempt", pa.int32()),
+    ]
+)
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
+    """rgb: (H, W, 3) uint8 -> JPEG bytes."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def encode_heatmap(heat: np.ndarray) -> bytes:
+    """heat: (H, W) float in [0, 1] -> 8-bit PNG bytes."""
+    q = np.clip(np.rint(np.asarray(heat, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", q)
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """JPEG/PNG bytes of `image` -> (H, W, 3) uint8 RGB."""
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("could not decode image bytes")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_heatmap(data: bytes) -> np.ndarray:
+    """PNG bytes of `heatmap` -> (H, W) float32 in [0, 1]."""
+    g = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if g is None:
+        raise ValueError("could not decode heatmap bytes")
+    scale = 65535.0 if g.dtype == np.uint16 else 255.0
+    return g.astype(np.float32) / scale
+
+
+def _pts(a: np.ndarray | None) -> list[list[float]]:
+    if a is None:
+        return []
+    return np.asarray(a, dtype=np.float32).reshape(-1, 2).tolist()
+
+
+def row_from_state(state: ClipState) -> dict[str, Any]:
+    """Turn a finished ClipState into one schema-v1 row. Every label field must be filled."""
+    ref = state.ref
+    p = state.traj_params
+    q = state.quality
+    if state.heatmap is None or p is None or state.trajectory is None:
+        raise ValueError(f"clip {ref.clip_id}: row_from_state called before the labels were computed")
+    w, h = state.image_size
+    return {
+        "clip_id": ref.clip_id,
+        "source": ref.source,
+        "video_id": ref.video_id,
+        "narration": ref.narration,
+        "context": list(ref.context),
+        "verb": ref.verb,
+        "noun": ref.noun,
+        "interaction": state.interaction,
+        "tool": state.tool,
+        "t_obs": float(ref.t_obs),
+        "t_inter": float(ref.t_inter),
+        "frame_obs": int(state.frame_indices[state.i_obs]),
+        "frame_inter": int(state.frame_indices[state.i_inter]),
+        "image": encode_jpeg(state.frames[state.i_obs]),
+        "width": int(w),
+        "height": int(h),
+        "heatmap": encode_heatmap(state.heatmap),
+        "contact_points": _pts(state.contact_points),
+        "trajectory": _pts(state.trajectory),
+        "trajectory_t": np.asarray(state.trajectory_t, dtype=np.float32).tolist(),
+        "traj_x0": p["x0"],
+        "traj_y0": p["y0"],
+        "traj_theta": p["theta"],
+        "traj_a": p["a"],
+        "traj_psi": p["psi"],
+        "traj_b": p["b"],
+        "traj_phi": p["phi"],
+        "traj_rmse": p["rmse"],
+        "hom_inliers": [int(v) for v in q.get("hom_inliers", [])],
+        "hom_refined": bool(q.get("hom_refined", False)),
+        "hom_reproj_px": float(q.get("hom_reproj_px", float("nan"))),
+        "hom_skipped": int(q.get("hom_skipped", 0)),
+        "gmm_components": int(q.get("gmm_components", 0)),
+        "gmm_loglik": float(q.get("gmm_loglik", float("nan"))),
+        "contact_pixels": int(q.get("contact_pixels", 0)),
+        "track_points": int(q.get("track_points", 0)),
+        "track_valid": float(q.get("track_valid", 0.0)),
+        "flags": [str(f) for f in q.get("flags", [])],
+        "classify_source": state.classify_source,
+        "detect_source": q.get("detect_source"),
+        "schema_version": SCHEMA_VERSION,
+    }
+
+
+def tuples_table(rows: Sequence[dict[str, Any]]) -> pa.Table:
+    rows = sorted(rows, key=lambda r: r["clip_id"])
+    return pa.Table.from_pylist(list(rows), schema=TUPLE_SCHEMA)
+
+
+def errors_table(errors: Iterable[ErrorRecord]) -> pa.Table:
+    recs = sorted(errors, key=lambda e: e.clip_id)
+    return pa.Table.from_pylist(
+        [
+            {"clip_id": e.clip_id, "stage": e.stage, "error_type": e.error_type,
+             "message": e.message, "attempt": e.attempt}
+            for e in recs
+        ],
+        schema=ERROR_SCHEMA,
+    )
+
+
+def write_table(table: pa.Table, path: str | Path) -> None:
+    """Write a Parquet file atomically (temp name, fsync, rename)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")

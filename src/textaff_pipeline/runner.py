@@ -1,0 +1,226 @@
+"""Run one unit of work (a shard, or a retry pass of its failed clips) into the run folder.
+
+`run_unit` is the single entry point every executor calls. It decides nothing about what is
+pending (the run folder does); it takes a lock so the same unit never runs twice at once, runs
+the stage chain clip by clip with errors as values, and writes shard, errors, stats and, last,
+the done marker — each atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import hashlib
+import logging
+import os
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+
+from .config import RunConfig, config_from_dict
+from .io.atomic import clean_stale_temps, write_json
+from .io.layout import RunLayout
+from .io.parquet import errors_table, row_from_state, tuples_table, write_table
+from .stages import build_stages
+from .stages.base import Stage, StageContext
+from .state import Unit, read_manifest, unit_clip_ids
+from .types import ClipError, ClipRef, ClipState, ErrorRecord
+
+log = logging.getLogger(__name__)
+
+PKG_LOGGER = "textaff_pipeline"
+
+
+class UnitBusy(RuntimeError):
+    """Another process holds this unit's lock."""
+
+
+class UnitFailed(RuntimeError):
+    """The unit could not finish (setup failed, or too many clips failed): no done marker."""
+
+
+@dataclass
+class UnitResult:
+    unit: str
+    rows: int
+    errors: int
+    seconds: float
+    skipped_busy: bool = False
+
+
+def clip_seed(run_seed: int, clip_id: str) -> int:
+    """Deterministic per-clip seed from (run seed, clip id)."""
+    h = hashlib.sha256(f"{run_seed}:{clip_id}".encode()).digest()
+    return int.from_bytes(h[:4], "little")
+
+
+# ---- clip refs frozen in the run folder -------------------------------------------------
+
+_REF_FIELDS = [f.name for f in dataclasses.fields(ClipRef)]
+
+
+def refs_table(refs: Sequence[ClipRef]) -> pa.Table:
+    rows = []
+    for r in refs:
+        d = dataclasses.asdict(r)
+        d["context"] = list(r.context)
+        rows.append(d)
+    return pa.Table.from_pylist(rows)
+
+
+def load_refs(layout: RunLayout, clip_ids: Sequence[str]) -> list[ClipRef]:
+    wanted = set(clip_ids)
+    t = pq.read_table(layout.clips).to_pylist()
+    out = []
+    for d in t:
+        if d["clip_id"] in wanted:
+            d = {k: d.get(k) for k in _REF_FIELDS}
+            d["context"] = tuple(d["context"] or ())
+            out.append(ClipRef(**d))
+    order = {c: i for i, c in enumerate(clip_ids)}
+    return sorted(out, key=lambda r: order[r.clip_id])
+
+
+def load_run_config(layout: RunLayout) -> tuple[RunConfig, str]:
+    doc = yaml.safe_load(layout.config.read_text())
+    return config_from_dict(doc["config"]), doc["config_hash"]
+
+
+# ---- locking -------------------------------------------------------------------------------
+
+@contextmanager
+def unit_lock(layout: RunLayout, unit: str) -> Iterator[None]:
+    """An exclusive, non-blocking flock; released by the kernel if the process dies."""
+    layout.locks_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(layout.lock(unit), os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as e:
+            raise UnitBusy(unit) from e
+        yield
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def unit_log(layout: RunLayout, unit: str) -> Iterator[None]:
+    layout.logs_dir.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(layout.log(unit), mode="a")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logger = logging.getLogger(PKG_LOGGER)
+    prev = logger.level
+    logger.addHandler(handler)
+    if logger.level == logging.NOTSET or logger.level > logging.INFO:
+        logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(prev)
+        handler.close()
+
+
+# ---- the clip loop ---------------------------------------------------------------------------
+
+def process_clip(stages: Sequence[Stage], ref: ClipRef, seed: int, attempt: int = 0
+                 ) -> tuple[ClipState | None, ErrorRecord | None, ClipState]:
+    """Run the stage chain on one clip. Returns (finished state or None, error or None, state)."""
+    state = ClipState(ref=ref, seed=seed)
+    for stage in stages:
+        t0 = time.perf_counter()
+        try:
+            state = stage.process(state)
+        except ClipError as e:
+            state.timings[stage.name] = time.perf_counter() - t0
+            return None, ErrorRecord(ref.clip_id, stage.name, e.error_type, e.message, attempt), state
+        except Exception as e:  # a bug or an unexpected input: still only this clip fails
+            state.timings[stage.name] = time.perf_counter() - t0
+            log.warning("clip %s: %s raised %s\n%s", ref.clip_id, stage.name, type(e).__name__,
+                        traceback.format_exc())
+            return None, ErrorRecord(ref.clip_id, stage.name, type(e).__name__, str(e)[:500], attempt), state
+        state.timings[stage.name] = time.perf_counter() - t0
+    return state, None, state
+
+
+def run_unit(run_dir: str | Path, unit_name: str,
+             on_clip: Callable[[str, bool], None] | None = None,
+             stages: Sequence[Stage] | None = None) -> UnitResult:
+    """Run one unit into `run_dir`. Raises UnitBusy if another process is on it, UnitFailed if
+    it cannot finish (it then has no done marker and stays pending)."""
+    layout = RunLayout(Path(run_dir))
+    unit = Unit.parse(unit_name)
+    cfg, config_hash = load_run_config(layout)
+    t_start = time.perf_counter()
+    with unit_lock(layout, unit.name), unit_log(layout, unit.name):
+        for d in (layout.shards_dir, layout.errors_dir, layout.stats_dir, layout.done_dir):
+            clean_stale_temps(d)
+        clip_ids = unit_clip_ids(layout, unit, read_manifest(layout))
+        refs = load_refs(layout, clip_ids)
+        log.info("unit %s: %d clips, config %s", unit.name, len(refs), config_hash)
+        ctx = StageContext(config=cfg, run_dir=layout.root, logger=log)
+        try:
+            chain = list(stages) if stages is not None else build_stages(cfg)
+            for st in chain:
+                st.setup(ctx)
+            for st in chain:
+                st.prepare(refs)
+        except Exception as e:
+            log.error("unit %s: setup failed: %s", unit.name, e)
+            raise UnitFailed(f"unit {unit.name}: setup failed: {type(e).__name__}: {e}") from e
+
+        rows, errors = [], []
+        stage_time: dict[str, float] = {}
+        stage_fail: dict[str, int] = {}
+        for ref in refs:
+            done_state, err, state = process_clip(chain, ref, clip_seed(cfg.seed, ref.clip_id), unit.attempt)
+            for k, v in state.timings.items():
+                stage_time[k] = stage_time.get(k, 0.0) + v
+            if err is None:
+                assert done_state is not None
+                try:
+                    rows.append(row_from_state(done_state))
+                except Exception as e:
+                    err = ErrorRecord(ref.clip_id, "write", type(e).__name__, str(e)[:500], unit.attempt)
+            if err is not None:
+                errors.append(err)
+                stage_fail[err.stage] = stage_fail.get(err.stage, 0) + 1
+                log.info("clip %s failed in %s: %s: %s", ref.clip_id, err.stage, err.error_type, err.message)
+            if on_clip is not None:
+                on_clip(ref.clip_id, err is None)
+
+        n = len(refs)
+        if n and len(errors) / n > cfg.max_error_rate:
+            raise UnitFailed(f"unit {unit.name}: {len(errors)}/{n} clips failed "
+                             f"(> max_error_rate {cfg.max_error_rate}); no done marker written")
+        shard_path, err_path = layout.shard(unit.name), layout.errors(unit.name)
+        write_table(tuples_table(rows), shard_path)
+        write_table(errors_table(errors), err_path)
+        elapsed = time.perf_counter() - t_start
+        stats = {
+            "unit": unit.name, "clips": n, "rows": len(rows), "errors": len(errors),
+            "failed_by_stage": stage_fail, "seconds_by_stage": stage_time, "seconds": elapsed,
+        }
+        write_json(layout.stats(unit.name), stats)
+        write_json(layout.done(unit.name), {
+            "unit": unit.name, "rows": len(rows), "errors": len(errors), "config_hash": config_hash,
+            "checksums": {shard_path.name: _sha256(shard_path), err_path.name: _sha256(err_path)},
+            "finished_at": time.time(),
+        })
+        log.info("unit %s done: %d rows, %d errors, %.2fs", unit.name, len(rows), len(errors), elapsed)
+    return UnitResult(unit.name, len(rows), len(errors), elapsed)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

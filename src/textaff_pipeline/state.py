@@ -1,0 +1,196 @@
+"""What a run folder says about itself: the frozen manifest, which units are done, pending or
+failed, and the rows readers may see. Everything here is read from files, so any executor (or
+none) can be writing the run while `textaff status` looks at it.
+
+A *unit* is a shard (`00042`) or a retry pass of its failed clips (`00042.r1`). A unit is done
+iff `done/<unit>.json` exists with the run's config hash.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .io.atomic import write_json
+from .io.layout import RunLayout
+from .io.parquet import ERROR_SCHEMA, TUPLE_SCHEMA
+
+
+@dataclass(frozen=True)
+class Unit:
+    shard_id: int
+    attempt: int  # 0 = the shard itself, k = k-th retry pass
+
+    @property
+    def name(self) -> str:
+        return f"{self.shard_id:05d}" if self.attempt == 0 else f"{self.shard_id:05d}.r{self.attempt}"
+
+    @classmethod
+    def parse(cls, name: str) -> "Unit":
+        if ".r" in name:
+            s, a = name.split(".r", 1)
+            return cls(int(s), int(a))
+        return cls(int(name), 0)
+
+
+def read_manifest(layout: RunLayout) -> dict[int, list[str]]:
+    """shard_id -> clip ids, as frozen at first launch."""
+    t = pq.read_table(layout.manifest).to_pydict()
+    out: dict[int, list[str]] = {}
+    for sid, cid in zip(t["shard_id"], t["clip_id"]):
+        out.setdefault(int(sid), []).append(cid)
+    return out
+
+
+def retry_manifest_path(layout: RunLayout, unit: Unit) -> Path:
+    return layout.root / "retries" / f"{unit.name}.json"
+
+
+def unit_clip_ids(layout: RunLayout, unit: Unit, manifest: dict[int, list[str]] | None = None) -> list[str]:
+    if unit.attempt == 0:
+        manifest = manifest if manifest is not None else read_manifest(layout)
+        return manifest[unit.shard_id]
+    return json.loads(retry_manifest_path(layout, unit).read_text())["clip_ids"]
+
+
+def read_done(layout: RunLayout, unit_name: str) -> dict | None:
+    p = layout.done(unit_name)
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def all_units(layout: RunLayout, manifest: dict[int, list[str]] | None = None) -> list[Unit]:
+    """Every unit the run has planned: all shards plus every retry pass written so far."""
+    manifest = manifest if manifest is not None else read_manifest(layout)
+    units = [Unit(s, 0) for s in sorted(manifest)]
+    rdir = layout.root / "retries"
+    if rdir.is_dir():
+        units += sorted((Unit.parse(p.stem) for p in rdir.glob("*.json")),
+                        key=lambda u: (u.shard_id, u.attempt))
+    return units
+
+
+@dataclass
+class RunStatus:
+    config_hash: str
+    units_done: list[str] = field(default_factory=list)
+    units_pending: list[str] = field(default_factory=list)
+    units_stale: list[str] = field(default_factory=list)  # done with another config hash
+    clips_total: int = 0
+    clips_ok: int = 0
+    clips_failed: int = 0  # failed in their latest attempt
+    clips_pending: int = 0
+    failed_by_stage: dict[str, int] = field(default_factory=dict)
+    failed_by_type: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def shards_total(self) -> int:
+        return len([u for u in self.units_done + self.units_pending + self.units_stale if ".r" not in u])
+
+    @property
+    def shards_done(self) -> int:
+        return len([u for u in self.units_done if ".r" not in u])
+
+
+def is_done(layout: RunLayout, unit: Unit, config_hash: str) -> bool:
+    d = read_done(layout, unit.name)
+    return d is not None and d.get("config_hash") == config_hash
+
+
+def pending_units(layout: RunLayout, config_hash: str) -> list[Unit]:
+    return [u for u in all_units(layout) if not is_done(layout, u, config_hash)]
+
+
+def latest_outcomes(layout: RunLayout, config_hash: str) -> tuple[dict[str, str], dict[str, dict]]:
+    """Per clip, the outcome of its latest finished attempt: "ok" or "failed", and for failed
+    clips their error row. Only done units count."""
+    outcome: dict[str, tuple[int, str]] = {}
+    errs: dict[str, dict] = {}
+    for unit in all_units(layout):
+        if not is_done(layout, unit, config_hash):
+            continue
+        for cid in pq.read_table(layout.shard(unit.name), columns=["clip_id"]).column("clip_id").to_pylist():
+            if cid not in outcome or outcome[cid][0] <= unit.attempt:
+                outcome[cid] = (unit.attempt, "ok")
+                errs.pop(cid, None)
+        for row in pq.read_table(layout.errors(unit.name)).to_pylist():
+            cid = row["clip_id"]
+            if cid not in outcome or outcome[cid][0] <= unit.attempt:
+                outcome[cid] = (unit.attempt, "failed")
+                errs[cid] = row
+    return {k: v[1] for k, v in outcome.items()}, errs
+
+
+def run_status(layout: RunLayout, config_hash: str) -> RunStatus:
+    manifest = read_manifest(layout)
+    st = RunStatus(config_hash=config_hash)
+    for unit in all_units(layout, manifest):
+        d = read_done(layout, unit.name)
+        if d is None:
+            st.units_pending.append(unit.name)
+        elif d.get("config_hash") != config_hash:
+            st.units_stale.append(unit.name)
+        else:
+            st.units_done.append(unit.name)
+    outcome, errs = latest_outcomes(layout, config_hash)
+    st.clips_total = sum(len(v) for v in manifest.values())
+    st.clips_ok = sum(1 for v in outcome.values() if v == "ok")
+    st.clips_failed = sum(1 for v in outcome.values() if v == "failed")
+    st.clips_pending = st.clips_total - st.clips_ok - st.clips_failed
+    for e in errs.values():
+        st.failed_by_stage[e["stage"]] = st.failed_by_stage.get(e["stage"], 0) + 1
+        st.failed_by_type[e["error_type"]] = st.failed_by_type.get(e["error_type"], 0) + 1
+    return st
+
+
+def plan_retry(layout: RunLayout, config_hash: str) -> list[Unit]:
+    """Freeze one retry unit per shard that has clips failed in their latest attempt.
+    Returns the retry units to run (already planned, still pending ones included)."""
+    pending = [u for u in pending_units(layout, config_hash) if u.attempt > 0]
+    if pending:
+        return pending  # finish the retry pass already planned before planning another
+    _, errs = latest_outcomes(layout, config_hash)
+    manifest = read_manifest(layout)
+    shard_of = {cid: sid for sid, cids in manifest.items() for cid in cids}
+    attempts: dict[int, int] = {}
+    for u in all_units(layout, manifest):
+        attempts[u.shard_id] = max(attempts.get(u.shard_id, 0), u.attempt)
+    by_shard: dict[int, list[str]] = {}
+    for cid in errs:
+        by_shard.setdefault(shard_of[cid], []).append(cid)
+    units = []
+    for sid, cids in sorted(by_shard.items()):
+        unit = Unit(sid, attempts.get(sid, 0) + 1)
+        write_json(retry_manifest_path(layout, unit), {"clip_ids": sorted(cids)})
+        units.append(unit)
+    return units
+
+
+def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Table:
+    """All good rows of a run: the shards of done units (listed from done/, never by globbing
+    shards/), sorted by clip_id."""
+    layout = RunLayout(Path(run_dir))
+    tables = []
+    for p in sorted(layout.done_dir.glob("*.json")):
+        tables.append(pq.read_table(layout.shard(p.stem), columns=columns))
+    if not tables:
+        schema = TUPLE_SCHEMA if columns is None else pa.schema([TUPLE_SCHEMA.field(c) for c in columns])
+        return schema.empty_table()
+    t = pa.concat_tables(tables)
+    return t.sort_by("clip_id")
+
+
+def read_errors(run_dir: str | Path) -> pa.Table:
+    layout = RunLayout(Path(run_dir))
+    tables = [pq.read_table(layout.errors(p.stem)) for p in sorted(layout.done_dir.glob("*.json"))]
+    if not tables:
+        return ERROR_SCHEMA.empty_table()
+    return pa.concat_tables(tables).sort_by("clip_id")
