@@ -17,7 +17,7 @@ from .io.atomic import write_text
 from .io.layout import RunLayout
 from .io.parquet import write_table
 from .runner import refs_table
-from .sources.base import get_source
+from .sources.base import build_source
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ def open_run(out: str | Path, cfg: RunConfig, spec: BuildSpec) -> tuple[RunLayou
 
 
 def _freeze_manifest(layout: RunLayout, cfg: RunConfig, spec: BuildSpec) -> None:
-    source = get_source(spec.source)(Path(spec.root), **spec.source_options)
+    source = build_source(spec.source, spec.root, spec.source_options)
     source.validate()
     refs = source.clips()
     if spec.limit is not None:

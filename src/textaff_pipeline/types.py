@@ -114,6 +114,8 @@ class ClipState:
     frames: list[np.ndarray] = field(default_factory=list)  # each (H, W, 3) uint8 RGB
     frame_indices: list[int] = field(default_factory=list)  # video frame index of each entry
     frame_times: list[float] = field(default_factory=list)  # seconds of each entry
+    grays: list[np.ndarray] = field(default_factory=list)  # each (H, W) uint8, same order as frames
+    native_size: tuple[int, int] | None = None  # (width, height) of the video before resizing
     i_obs: int = 0  # position of F_obs in frames
     i_inter: int = 0  # position of F_inter in frames
     i_end: int = 0  # position of the last tracking frame (t_inter + track window)

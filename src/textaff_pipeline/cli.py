@@ -1,0 +1,186 @@
+"""The `textaff` command line: flags -> config and calls; no pipeline logic lives here."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+import yaml
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
+
+log = logging.getLogger("textaff_pipeline.cli")
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _parse_sets(sets: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for s in sets:
+        if "=" not in s:
+            _fail(f"--set expects key=value, got {s!r}")
+        k, v = s.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+
+
+@app.command()
+def build(
+    root: Path = typer.Argument(..., help="Dataset root (layout depends on --source)."),
+    source: str = typer.Option("local", "--source", "-s", help="Source layout: local | epic | ego4d."),
+    out: Path = typer.Option(Path("runs/default"), "--out", "-o", help="Run folder to create or resume."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML preset, e.g. configs/default.yaml."),
+    set_: list[str] = typer.Option([], "--set", help="Config override key=value (dotted), repeatable."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Worker processes."),
+    limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N clips of the source."),
+    shard_size: Optional[int] = typer.Option(None, "--shard-size", help="Clips per shard."),
+    split: Optional[str] = typer.Option(None, "--split", help="epic: train | validation | all."),
+    times: Optional[str] = typer.Option(None, "--times", help="ego4d: start-end | critical."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Build (or resume) a run: only units without a done marker are run."""
+    _setup_logging(verbose)
+    from tqdm import tqdm
+
+    from .build import BuildSpec, RunMismatch, open_run
+    from .config import ConfigError, load_config
+    from .executors.local import run_local
+    from .sources.base import SourceError
+    from .state import pending_units, run_status
+
+    overrides = _parse_sets(set_)
+    if shard_size is not None:
+        overrides["shard_size"] = shard_size
+    try:
+        cfg = load_config(config, overrides)
+    except ConfigError as e:
+        _fail(str(e))
+    opts: dict[str, Any] = {}
+    if split is not None:
+        opts["split"] = split
+    if times is not None:
+        opts["times"] = times
+    spec = BuildSpec(source=source, root=str(root.resolve()), source_options=opts, limit=limit)
+    try:
+        layout, chash, created = open_run(out, cfg, spec)
+    except (RunMismatch, SourceError, KeyError, FileNotFoundError) as e:
+        _fail(str(e).strip("'\""))
+    pending = pending_units(layout, chash)
+    st = run_status(layout, chash)
+    todo = st.clips_total - st.clips_ok - st.clips_failed
+    typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
+               f"{len(pending)} unit(s) pending")
+    with tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
+        results, problems = run_local(layout.root, pending, workers=workers,
+                                      on_clip=lambda cid, ok: bar.update(1))
+    st = run_status(layout, chash)
+    typer.echo(f"done: {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
+               f"({st.shards_done}/{st.shards_total} shards)")
+    for unit, why in sorted(problems.items()):
+        typer.echo(f"unit {unit} did not finish: {why}", err=True)
+    if problems:
+        raise typer.Exit(1)
+
+
+@app.command()
+def status(run: Path = typer.Argument(..., help="Run folder."),
+           as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
+    """Shards done/pending/failed and clips ok/failed by stage, read from the run folder alone."""
+    from .io.layout import RunLayout
+    from .runner import load_run_config
+    from .state import run_status
+
+    layout = RunLayout(run)
+    if not layout.config.is_file():
+        _fail(f"{run} is not a run folder (no config.yaml)")
+    _, chash = load_run_config(layout)
+    st = run_status(layout, chash)
+    doc = {
+        "run": str(run), "config_hash": chash,
+        "shards": {"total": st.shards_total, "done": st.shards_done,
+                   "pending": len([u for u in st.units_pending if ".r" not in u])},
+        "retry_units": {"done": len([u for u in st.units_done if ".r" in u]),
+                        "pending": len([u for u in st.units_pending if ".r" in u])},
+        "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
+                  "pending": st.clips_pending},
+        "failed_by_stage": st.failed_by_stage, "failed_by_type": st.failed_by_type,
+    }
+    if as_json:
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    typer.echo(f"run {run}  (config {chash})")
+    typer.echo(f"shards: {doc['shards']['done']}/{doc['shards']['total']} done, "
+               f"{doc['shards']['pending']} pending; retry passes: {doc['retry_units']['done']} done, "
+               f"{doc['retry_units']['pending']} pending")
+    typer.echo(f"clips:  {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
+               f"of {st.clips_total}")
+    for k, v in sorted(st.failed_by_stage.items()):
+        typer.echo(f"  failed in {k}: {v}")
+    for k, v in sorted(st.failed_by_type.items()):
+        typer.echo(f"  error type {k}: {v}")
+
+
+@app.command("retry-failed")
+def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
+                 workers: int = typer.Option(1, "--workers", "-w"),
+                 verbose: bool = typer.Option(False, "--verbose", "-v")) -> None:
+    """Re-run only the clips that failed in their latest attempt, as a new pass (finished files
+    are never edited)."""
+    _setup_logging(verbose)
+    from .executors.local import run_local
+    from .io.layout import RunLayout
+    from .runner import load_run_config
+    from .state import plan_retry, run_status
+
+    layout = RunLayout(run)
+    if not layout.config.is_file():
+        _fail(f"{run} is not a run folder (no config.yaml)")
+    _, chash = load_run_config(layout)
+    units = plan_retry(layout, chash)
+    if not units:
+        typer.echo("no failed clips to retry")
+        return
+    results, problems = run_local(layout.root, units, workers=workers)
+    st = run_status(layout, chash)
+    typer.echo(f"retried {sum(r.rows + r.errors for r in results)} clips in {len(results)} unit(s): "
+               f"now {st.clips_ok} ok, {st.clips_failed} failed")
+    for unit, why in sorted(problems.items()):
+        typer.echo(f"unit {unit} did not finish: {why}", err=True)
+    if problems:
+        raise typer.Exit(1)
+
+
+@app.command()
+def synth(out: Path = typer.Argument(..., help="Output folder."),
+          clips: int = typer.Option(8, "--clips", "-n"),
+          seed: int = typer.Option(0, "--seed"),
+          layout: str = typer.Option("local", "--layout", help="local | epic | ego4d"),
+          width: int = typer.Option(456, "--width"),
+          height: int = typer.Option(256, "--height"),
+          fps: float = typer.Option(30.0, "--fps")) -> None:
+    """Write synthetic egocentric clips with exact ground truth (ground_truth.jsonl)."""
+    from .synth import write_layout
+
+    root = write_layout(out, n_clips=clips, seed=seed, layout=layout, width=width, height=height, fps=fps)
+    typer.echo(f"wrote {clips} synthetic clips ({layout} layout) to {root}")
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,59 @@
+"""Hand-object detections on every sampled frame, and the interacting pair in F_inter.
+
+Backends (config `detect.backend`):
+- "file": the source's detections file for the video (local JSONL, EPIC pickles), scaled from
+  the video's native pixels to the sampled frame size;
+- "auto": "file" when the source has a detections file for the video, else the clip fails
+  with `no_detections` naming what is missing.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from ..backends.detections_io import detections_for_frames, load_detections, scale_detections
+from ..types import ClipError, ClipRef, ClipState, FrameDetections
+from ..vision.handobj import interacting_pair
+from .base import StageContext
+
+
+class DetectStage:
+    name = "detect"
+    version = "1"
+
+    def setup(self, ctx: StageContext) -> None:
+        self.cfg = ctx.config.detect
+        self._video: str | None = None
+        self._dets: dict[int, FrameDetections] = {}
+
+    def prepare(self, refs: Sequence[ClipRef]) -> None:
+        pass
+
+    def _video_dets(self, ref: ClipRef) -> dict[int, FrameDetections]:
+        if ref.detections_path is None:
+            raise ClipError("no_detections",
+                            f"no detections file for video {ref.video_id} (expected detections/"
+                            f"{ref.video_id}.jsonl under the source root)")
+        if self._video != ref.detections_path:
+            self._dets = load_detections(ref.detections_path, ref.detections_format or "jsonl")
+            self._video = ref.detections_path
+        return self._dets
+
+    def process(self, state: ClipState) -> ClipState:
+        if self.cfg.backend not in ("auto", "file"):
+            raise ClipError("bad_backend", f"detect.backend {self.cfg.backend!r} is not available")
+        dets = self._video_dets(state.ref)
+        w, h = state.image_size
+        nw, nh = state.native_size or (w, h)
+        sx, sy = w / nw, h / nh
+        frame_dets = detections_for_frames(dets, state.frame_indices)
+        state.detections = [scale_detections(d, sx, sy) for d in frame_dets]
+        pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
+                                self.cfg.object_threshold)
+        if pair is None or pair.obj is None:
+            raise ClipError("no_contact", f"no hand in contact with a detected object in F_inter "
+                            f"(frame {state.frame_indices[state.i_inter]})")
+        state.hand_box, state.object_box = pair.hand.box, pair.obj.box
+        state.quality["detect_source"] = "file"
+        state.quality["hand_side"] = pair.hand.side
+        return state

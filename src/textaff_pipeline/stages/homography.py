@@ -1,0 +1,45 @@
+"""The homography chain: every used frame mapped into F_obs, with hands and held objects
+masked out of feature matching (vision/homography.py does the math)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..types import ClipError, ClipRef, ClipState
+from ..vision.handobj import moving_boxes
+from ..vision.homography import build_chain
+from ..vision.masks import boxes_mask
+from .base import StageContext
+
+
+class HomographyStage:
+    name = "homography"
+    version = "1"
+
+    def setup(self, ctx: StageContext) -> None:
+        self.cfg = ctx.config.homography
+        self.det_cfg = ctx.config.detect
+
+    def prepare(self, refs: Sequence[ClipRef]) -> None:
+        pass
+
+    def process(self, state: ClipState) -> ClipState:
+        cfg = self.cfg
+        grays = state.grays
+        h, w = grays[0].shape
+        masks: list[np.ndarray | None] = []
+        for det in state.detections:
+            boxes = moving_boxes(det, self.det_cfg.hand_threshold, self.det_cfg.object_threshold)
+            masks.append(boxes_mask((h, w), boxes, cfg.mask_pad) if (cfg.mask_moving and boxes) else None)
+        chain = build_chain(grays, masks, state.i_obs, state.i_inter, state.i_end, cfg)
+        state.quality["hom_inliers"] = [int(link.n_inliers) for link in chain.links]
+        state.quality["hom_skipped"] = len(chain.skipped)
+        state.quality["hom_refined"] = bool(chain.refined)
+        if chain.links:
+            state.quality["hom_reproj_px"] = float(chain.links[-1].inlier_rmse)
+        if not chain.ok or state.i_inter not in chain.H_to_obs:
+            raise ClipError("homography_failed", chain.reason or "F_inter could not be mapped into F_obs")
+        state.H_to_obs = chain.H_to_obs
+        return state
