@@ -57,6 +57,14 @@ class HomographyConfig:
     refine_direct: bool = True  # refine the chain by matching warped F_inter to F_obs directly
     mask_moving: bool = True  # mask hand and manipulated-object boxes out of feature detection
     mask_pad: int = 8  # pixels added around masked boxes
+    confidence: float = 0.999  # RANSAC / USAC confidence
+    max_iters: int = 2000  # RANSAC / USAC iterations
+    max_inlier_rmse_px: float = 2.0  # a link whose inliers reproject worse than this is broken
+    max_area_change: float = 4.0  # a link may scale the image area by at most this (or 1/this)
+    min_inlier_spread: float = 0.02  # inliers' convex hull must cover this share of the image
+    refine_border_px: int = 4  # features this close to the warped image's edge are not used
+    polish_iters: int = 2  # least-squares refits on the inliers after the robust estimate
+    sift_contrast: float = 0.02  # SIFT contrastThreshold (OpenCV's default 0.04 finds fewer)
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,8 @@ class ContactConfig:
     sigma_px: float = 6.0  # Gaussian blur of the sampled points
     min_pixels: int = 20  # a smaller hand-object intersection fails the clip
     max_fit_points: int = 2000  # contact pixels used to fit the GMM (subsampled, seeded)
+    reg_covar: float = 0.25  # px^2 added to each component's covariance (pixel-grid points)
+    pad_px: float = 0.0  # object box grown by this before intersecting with the hand mask
 
 
 @dataclass(frozen=True)
@@ -117,7 +127,7 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         if key not in fields:
-            raise ConfigError(f"unknown config key {where}{key!r}; known: {sorted(fields)}")
+            raise ConfigError(f"unknown config key '{where}{key}'; known: {sorted(fields)}")
         f = fields[key]
         sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
         if sub is not None and dataclasses.is_dataclass(sub):
