@@ -76,6 +76,11 @@ class ClipRef:
     noun: str | None = None
     detections_path: str | None = None  # detections file for this video, if the source has one
     detections_format: str | None = None  # "jsonl" | "epic_pkl" | "doh_npz"
+    # Detections numbered on another grid than the decoded frames (EPIC's published detections
+    # follow the 1-indexed 50/60 fps extracted frames even when we decode the video file):
+    # detection frame = detections_frame_base + round(t * detections_fps). None: same as frames.
+    detections_fps: float | None = None
+    detections_frame_base: int = 0
     frame_base: int = 0  # index of the first frame (1 for EPIC frame folders / detections)
     frame_pattern: str = "frame_{:010d}.jpg"  # used when video_path is a folder
 

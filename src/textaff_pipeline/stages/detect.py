@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from ..backends.detections_io import detections_for_frames, load_detections, scale_detections
+from ..backends.detections_io import (detections_for_frames, detections_for_times, load_detections,
+                                      scale_detections)
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
 from ..vision.handobj import interacting_pair
 from .base import StageContext
@@ -46,7 +47,12 @@ class DetectStage:
         w, h = state.image_size
         nw, nh = state.native_size or (w, h)
         sx, sy = w / nw, h / nh
-        frame_dets = detections_for_frames(dets, state.frame_indices)
+        ref = state.ref
+        if ref.detections_fps is None:
+            frame_dets = detections_for_frames(dets, state.frame_indices)
+        else:
+            frame_dets = detections_for_times(dets, state.frame_times, ref.detections_fps,
+                                              ref.detections_frame_base)
         state.detections = [scale_detections(d, sx, sy) for d in frame_dets]
         pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
                                 self.cfg.object_threshold)
