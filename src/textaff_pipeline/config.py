@@ -33,6 +33,12 @@ class ClassifyConfig:
     timeout_s: float = 30.0
     max_retries: int = 3
     concurrency: int = 4
+    backoff_s: float = 1.0  # first retry waits ~this, doubling per retry (5xx, 429, timeouts)
+    backoff_max_s: float = 20.0  # cap on one wait (also caps a server's Retry-After)
+    max_tokens: int = 64  # the answer is one short JSON object
+    json_mode: bool = False  # send response_format={"type": "json_object"} (servers that support it)
+    repair: bool = True  # re-ask once when an answer is not valid JSON / outside the labels
+    use_embedding: bool = True  # offline: sentence-embedding fallback (needs the textaff[embed] extra)
 
 
 @dataclass(frozen=True)
@@ -75,7 +81,8 @@ class ContactConfig:
     min_pixels: int = 20  # a smaller hand-object intersection fails the clip
     max_fit_points: int = 2000  # contact pixels used to fit the GMM (subsampled, seeded)
     reg_covar: float = 0.25  # px^2 added to each component's covariance (pixel-grid points)
-    pad_px: float = 0.0  # object box grown by this before intersecting with the hand mask
+    box_pad_px: float = 0.0  # object box grown by this before intersecting with the hand mask
+    tool_grow: float = 0.5  # offline tool region: hand box grown by this x its size on each side
 
 
 @dataclass(frozen=True)
@@ -87,13 +94,21 @@ class TrackConfig:
     fb_threshold_px: float = 1.0  # forward-backward consistency
     min_points: int = 6
     checkpoint: str | None = None  # CoTracker checkpoint path
+    compensate_motion: bool = True  # LK: undo each frame's similarity motion, track the remainder
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    n_starts: int = 12
-    loss: str = "soft_l1"  # robust loss for scipy.optimize.least_squares
+    n_starts: int = 4  # refined starts, taken at the best minima of a robust theta profile
+    # robust loss for scipy.optimize.least_squares: "cauchy" stays within ~0.4 px (median) of the
+    # curve with 3 of 16 points 20-40 px off, where "soft_l1" is pulled ~2 px off
+    loss: str = "cauchy"
     f_scale_px: float = 2.0
+    a_max_frac: float = 1.0  # rotation radius a <= this x image diagonal (near-straight paths)
+    b_max_frac: float = 1.0  # translation components |b cos phi|, |b sin phi| <= this x diagonal
+    noise_floor_px: float = 0.01  # noise-scale floor of the BIC choice between rotation +
+    # translation and translation only (keeps exact, noiseless fits comparable)
+    max_nfev: int = 200  # function evaluations per start
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,164 @@
+"""Stage 1 (paper 3.1, "Interaction Classification"): is the narrated interaction hand-object or
+tool-object, and which tool.
+
+The backend comes from a registry keyed by `ClassifyConfig.backend` ("offline": lexicon +
+embedding prototypes, no server; "openai": any OpenAI-compatible chat server). When the stage
+runs inside a run folder, answers are cached under `<run_dir>/cache/classify/` keyed by
+sha256(model, prompt version, input text), so reruns, resumed shards and a build that follows
+`textaff classify` never ask twice.
+
+`prepare(refs)` classifies a whole shard at once (the LLM backend runs the requests
+concurrently); `process(state)` then only looks the answer up. A clip without a valid answer
+fails with ClipError("classify_failed", "<error type>: <reason>").
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Callable, Sequence
+
+import pandas as pd
+
+from ..backends.llm import (
+    CachedClassifier,
+    Classification,
+    ClassifierBackend,
+    ClassifyCache,
+    ClassifyRequest,
+    build_llm_classifier,
+)
+from ..backends.offline_classifier import OfflineClassifier
+from ..config import ClassifyConfig, RunConfig
+from ..io.atomic import atomic_path
+from ..types import ClipError, ClipRef, ClipState
+from .base import StageContext
+
+log = logging.getLogger(__name__)
+
+ClassifierFactory = Callable[[ClassifyConfig], ClassifierBackend]
+_CLASSIFIERS: dict[str, ClassifierFactory] = {}
+
+CACHE_SUBDIR = ("cache", "classify")
+TABLE_NAME = "classify.parquet"
+
+
+def register_classifier(name: str) -> Callable[[ClassifierFactory], ClassifierFactory]:
+    """Decorator: make a backend factory available as `classify.backend: <name>`."""
+
+    def deco(factory: ClassifierFactory) -> ClassifierFactory:
+        _CLASSIFIERS[name] = factory
+        return factory
+
+    return deco
+
+
+def registered_classifiers() -> list[str]:
+    return sorted(_CLASSIFIERS)
+
+
+@register_classifier("offline")
+def _offline(cfg: ClassifyConfig) -> ClassifierBackend:
+    return OfflineClassifier(use_embedding=cfg.use_embedding)
+
+
+@register_classifier("openai")
+def _openai(cfg: ClassifyConfig) -> ClassifierBackend:
+    return build_llm_classifier(cfg)
+
+
+def cache_dir(run_dir: str | Path) -> Path:
+    return Path(run_dir).joinpath(*CACHE_SUBDIR)
+
+
+def build_classifier(cfg: ClassifyConfig, run_dir: str | Path | None = None) -> ClassifierBackend:
+    """The configured backend, behind the run folder's answer cache when there is a run folder."""
+    try:
+        factory = _CLASSIFIERS[cfg.backend]
+    except KeyError:
+        raise ValueError(f"unknown classify.backend {cfg.backend!r}; known: {registered_classifiers()}") from None
+    backend = factory(cfg)
+    if run_dir is None:
+        return backend
+    return CachedClassifier(backend, ClassifyCache(cache_dir(run_dir)))
+
+
+def request_for(ref: ClipRef) -> ClassifyRequest:
+    return ClassifyRequest(ref.narration, tuple(ref.context))
+
+
+class ClassifyStage:
+    name = "classify"
+    version = "1"
+
+    def __init__(self) -> None:
+        self._backend: ClassifierBackend | None = None
+        self._results: dict[str, Classification] = {}
+
+    def setup(self, ctx: StageContext) -> None:
+        self._backend = build_classifier(ctx.config.classify, ctx.run_dir)
+        self._results = {}
+
+    def prepare(self, refs: Sequence[ClipRef]) -> None:
+        backend = self._require()
+        todo = [r for r in refs if r.clip_id not in self._results or not self._results[r.clip_id].ok]
+        if not todo:
+            return
+        answers = backend.classify_many([request_for(r) for r in todo])
+        for ref, ans in zip(todo, answers):
+            self._results[ref.clip_id] = ans
+        n_bad = sum(not a.ok for a in answers)
+        n_cached = sum(a.cached for a in answers)
+        log.info("classify: %d clips, %d from cache, %d failed", len(answers), n_cached, n_bad)
+
+    def process(self, state: ClipState) -> ClipState:
+        res = self._results.get(state.ref.clip_id)
+        if res is None:  # prepare() was not called for this clip
+            res = self._require().classify_many([request_for(state.ref)])[0]
+            self._results[state.ref.clip_id] = res
+        if not res.ok:
+            raise ClipError("classify_failed", f"{res.error_type}: {res.message}")
+        state.interaction = res.interaction
+        state.tool = res.tool
+        state.classify_source = res.source
+        return state
+
+    def close(self) -> None:
+        """Sync and close the answer cache (optional; the cache is synced after every batch)."""
+        if isinstance(self._backend, CachedClassifier):
+            self._backend.cache.close()
+
+    def _require(self) -> ClassifierBackend:
+        if self._backend is None:
+            raise RuntimeError("ClassifyStage.setup() was not called")
+        return self._backend
+
+
+def _write_parquet_atomic(df: pd.DataFrame, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        df.to_parquet(tmp, index=False)
+
+
+def classify_refs(refs: Sequence[ClipRef], cfg: ClassifyConfig | RunConfig,
+                  run_dir: str | Path | None) -> pd.DataFrame:
+    """Classify clips outside a build (`textaff classify SOURCE --out RUN_DIR`): one row per clip,
+    sorted by clip_id; with a run folder, answers go to its cache (which a later build reuses)
+    and the table to `<run_dir>/classify.parquet`."""
+    ccfg = cfg.classify if isinstance(cfg, RunConfig) else cfg
+    backend = build_classifier(ccfg, run_dir)
+    refs = sorted(refs, key=lambda r: r.clip_id)
+    reqs = [request_for(r) for r in refs]
+    answers = backend.classify_many(reqs)
+    rows = [{
+        "clip_id": r.clip_id, "source": r.source, "video_id": r.video_id, "narration": r.narration,
+        "context": list(r.context), "input_text": q.input_text, "interaction": a.interaction, "tool": a.tool,
+        "classify_source": a.source, "cached": a.cached, "error_type": a.error_type, "error_message": a.message,
+    } for r, q, a in zip(refs, reqs, answers)]
+    df = pd.DataFrame(rows, columns=["clip_id", "source", "video_id", "narration", "context", "input_text",
+                                     "interaction", "tool", "classify_source", "cached", "error_type",
+                                     "error_message"])
+    if run_dir is not None:
+        _write_parquet_atomic(df, Path(run_dir) / TABLE_NAME)
+    if isinstance(backend, CachedClassifier):
+        backend.cache.close()
+    return df
