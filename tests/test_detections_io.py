@@ -125,16 +125,10 @@ def test_writer_output_reads_back(tmp_path):
 
 
 def test_load_detections_dispatches_by_format(tmp_path):
-    from textaff_pipeline.backends.detections_io import load_detections, register_detections_reader
+    from textaff_pipeline.backends.detections_formats import load_detections
 
     p = write(tmp_path, GOOD)
-    assert load_detections(p, "jsonl") == read_jsonl_detections(p)
+    assert dict(load_detections(p, "jsonl")) == read_jsonl_detections(p)
     with pytest.raises(ClipError) as e:
         load_detections(p, "test-only-format")
-    assert e.value.error_type == "detections_format" and "test-only-format" in e.value.message
-
-    @register_detections_reader("test-only-format")
-    def _one(path: str) -> dict[int, FrameDetections]:
-        return {0: FrameDetections(frame=0)}
-
-    assert load_detections(p, "test-only-format") == {0: FrameDetections(frame=0)}
+    assert e.value.error_type == "bad_backend" and "test-only-format" in e.value.message

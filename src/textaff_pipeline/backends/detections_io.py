@@ -35,30 +35,6 @@ class DetectionsFormatError(ClipError):
         super().__init__("detections_corrupt", message)
 
 
-DetectionsReader = Callable[[str], "dict[int, FrameDetections]"]
-_READERS: dict[str, DetectionsReader] = {}
-
-
-def register_detections_reader(fmt: str) -> Callable[[DetectionsReader], DetectionsReader]:
-    """Decorator: `fmt` (a ClipRef.detections_format value) is read by the decorated function,
-    path -> {frame number: FrameDetections} in native pixels."""
-
-    def deco(fn: DetectionsReader) -> DetectionsReader:
-        _READERS[fmt] = fn
-        return fn
-
-    return deco
-
-
-def load_detections(path: str | Path, fmt: str = "jsonl") -> dict[int, FrameDetections]:
-    """Read a detections file with the reader registered for `fmt`."""
-    reader = _READERS.get(fmt)
-    if reader is None:
-        raise ClipError("detections_format", f"{path}: no reader for detections format {fmt!r} "
-                        f"(known: {', '.join(sorted(_READERS))})")
-    return reader(str(path))
-
-
 def _box(value: Any, where: str) -> Box:
     if (
         not isinstance(value, (list, tuple))
@@ -103,7 +79,6 @@ def _object(item: Any, where: str) -> DetObject:
     return DetObject(_box(item.get("box"), where), _score(item, where))
 
 
-@register_detections_reader("jsonl")
 def read_jsonl_detections(path: str | Path) -> dict[int, FrameDetections]:
     """frame number -> detections of that frame (native pixels)."""
     path = str(path)

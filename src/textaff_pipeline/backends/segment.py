@@ -1,0 +1,233 @@
+"""Segmentation of the interacting hand, or of the named tool, in F_inter.
+
+Backends (kind "segmenter"):
+- "offline" (default, no model): a hand is the skin-coloured pixels inside the hand box; a tool
+  is the hand box grown by `tool_grow` of its width / height on each side (0.5: the box
+  doubles in each direction), minus skin pixels — the held tool's pixels around the hand,
+  since a tool has no fixed colour.
+- "langsam": Lang-SAM (GroundingDINO boxes from the text, SAM masks in them) from local
+  checkpoints only, for both API generations of the `lang_sam` package:
+  * old (up to 2024-04): `predict(image_pil, text_prompt, box_threshold, text_threshold)` ->
+    (masks (N, H, W) torch bool, boxes (N, 4), phrases, logits (N,)). Its constructor fetches
+    GroundingDINO from the Hugging Face hub, so the adapter assembles the same object from
+    local files instead: `gdino_config` (GroundingDINO_SwinB.cfg.py), `gdino_checkpoint`
+    (groundingdino_swinb_cogcoor.pth), `sam_checkpoint` (a SAM ViT-H/L/B .pth, `sam_type`
+    "vit_h" | "vit_l" | "vit_b").
+  * new (SAM 2.1): `predict([image_pil], [text], box_threshold, text_threshold)` -> list of
+    dicts with numpy "masks" (N, H, W), "scores" (N,), "boxes" (N, 4). Needs a release whose
+    LangSAM takes local GroundingDINO paths (`gdino_model_ckpt_path`, 2025-06 on):
+    `gdino_checkpoint` (a local transformers model folder of grounding-dino-base),
+    `gdino_processor` (its processor folder; default the same), `sam_checkpoint` (a SAM 2.1
+    .pt, `sam_type` e.g. "sam2.1_hiera_small").
+  Among the masks found, the one that overlaps `hint_box` best (IoU of mask and box) is
+  returned, ties broken by detector score; with no hint, the highest score. A hint that no
+  mask touches gives an empty mask: a mask away from the hand is not what it touches.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import sys
+from typing import Any
+
+import numpy as np
+
+from ..types import Box
+from ..vision.masks import box_region
+from .registry import BackendUnavailable, missing_file, missing_package, register
+
+log = logging.getLogger(__name__)
+
+HAND_PROMPT = "hand"
+_HAND_WORDS = {"hand", "hands", "left hand", "right hand", "the hand"}
+
+
+def is_hand_prompt(text: str) -> bool:
+    return text.strip().lower() in _HAND_WORDS
+
+
+def grow_box(box: Box, frac: float) -> Box:
+    """`box` grown by frac * width on the left and right and frac * height above and below."""
+    dx, dy = frac * (box.x2 - box.x1), frac * (box.y2 - box.y1)
+    return Box(box.x1 - dx, box.y1 - dy, box.x2 + dx, box.y2 + dy)
+
+
+@register("segmenter", "offline")
+class OfflineSegmenter:
+    """Skin colour for hands, the grown-box-minus-skin rule for tools (module docstring)."""
+
+    def __init__(self, tool_grow: float = 0.5, **_ignored: Any):
+        if tool_grow < 0:
+            raise ValueError(f"tool_grow must be >= 0, got {tool_grow}")
+        self.tool_grow = float(tool_grow)
+
+    @classmethod
+    def check(cls, **_: Any) -> str | None:
+        return None
+
+    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None) -> np.ndarray:
+        """rgb (H, W, 3) uint8; hint_box: the interacting hand's box (required). -> (H, W) bool"""
+        if hint_box is None:
+            raise ValueError("offline segmentation needs the hand box (hint_box)")
+        from ..vision.contact import skin_mask
+
+        skin = skin_mask(rgb)  # (H, W) bool
+        if is_hand_prompt(text):
+            return skin & box_region(skin.shape, hint_box)
+        return box_region(skin.shape, grow_box(hint_box, self.tool_grow)) & ~skin
+
+
+# ---------------------------------------------------------------------------------------------
+# Lang-SAM
+
+
+def _to_numpy(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu()
+        if hasattr(x, "dtype") and str(x.dtype) == "torch.bfloat16":
+            x = x.float()
+        x = x.numpy()
+    return np.asarray(x)
+
+
+def _as_masks(masks: Any, shape: tuple[int, int]) -> np.ndarray:
+    """Lang-SAM masks (N, H, W) or (N, 1, H, W), bool / 0-1 floats, torch or numpy, or an empty
+    tensor / list -> (N, H, W) bool."""
+    if isinstance(masks, (list, tuple)) and len(masks) == 0:
+        return np.zeros((0,) + shape, dtype=bool)
+    m = _to_numpy(masks)
+    if m.size == 0:
+        return np.zeros((0,) + shape, dtype=bool)
+    if m.ndim == 4 and m.shape[1] == 1:
+        m = m[:, 0]
+    if m.ndim == 2:
+        m = m[None]
+    if m.ndim != 3 or m.shape[1:] != shape:
+        raise ValueError(f"Lang-SAM returned masks of shape {m.shape}, expected (N, {shape[0]}, {shape[1]})")
+    return m.astype(bool) if m.dtype == bool or np.issubdtype(m.dtype, np.integer) else m > 0.5
+
+
+def choose_mask(masks: np.ndarray, scores: np.ndarray, hint_box: Box | None) -> np.ndarray:
+    """masks (N, H, W) bool, scores (N,) -> (H, W) bool: the mask with the best IoU with
+    hint_box (ties: higher score), or the best score without a hint; empty when N == 0 or no
+    mask touches the hint."""
+    n, h, w = masks.shape
+    if n == 0:
+        return np.zeros((h, w), dtype=bool)
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(scores) != n:
+        scores = np.zeros(n)
+    if hint_box is None:
+        return masks[int(np.argmax(scores))].copy()
+    region = box_region((h, w), hint_box)  # (H, W) bool
+    inter = (masks & region).reshape(n, -1).sum(axis=1)
+    union = (masks | region).reshape(n, -1).sum(axis=1)
+    iou = inter / np.maximum(union, 1)
+    if iou.max() <= 0:
+        log.info("no Lang-SAM mask touches the hint box; returning an empty mask")
+        return np.zeros((h, w), dtype=bool)
+    best = np.lexsort((scores, iou))[-1]  # primary key: iou, then score
+    return masks[int(best)].copy()
+
+
+def api_generation(langsam_cls: type) -> str:
+    """"old" (predict(image_pil, text_prompt)) or "new" (predict(images_pil, texts_prompt))."""
+    params = [p for p in inspect.signature(langsam_cls.predict).parameters if p != "self"]
+    if params and params[0] == "images_pil":
+        return "new"
+    if params and params[0] == "image_pil":
+        return "old"
+    raise BackendUnavailable(f"unrecognised lang_sam API: LangSAM.predict{inspect.signature(langsam_cls.predict)}")
+
+
+@register("segmenter", "langsam")
+class LangSAMSegmenter:
+    """Lang-SAM from local checkpoints (module docstring lists the files per API generation)."""
+
+    def __init__(self, sam_checkpoint: str | None = None, gdino_checkpoint: str | None = None,
+                 gdino_processor: str | None = None, gdino_config: str | None = None,
+                 sam_type: str | None = None, device: str = "cpu", box_threshold: float = 0.3,
+                 text_threshold: float = 0.25, **_ignored: Any):
+        why = self.check(sam_checkpoint=sam_checkpoint, gdino_checkpoint=gdino_checkpoint)
+        if why is not None:
+            raise BackendUnavailable(f"Lang-SAM: {why}")
+        import lang_sam  # type: ignore[import-not-found]
+        from PIL import Image
+
+        self._image = Image
+        self.box_threshold, self.text_threshold = float(box_threshold), float(text_threshold)
+        cls = lang_sam.LangSAM
+        self.generation = api_generation(cls)
+        if self.generation == "new":
+            init = inspect.signature(cls.__init__).parameters
+            if "gdino_model_ckpt_path" not in init:
+                raise BackendUnavailable(
+                    "Lang-SAM: this lang_sam release loads GroundingDINO from the Hugging Face hub (its "
+                    "LangSAM has no gdino_model_ckpt_path); install a release from 2025-06 or later, "
+                    "which loads local checkpoints")
+            self.model = cls(sam_type=sam_type or "sam2.1_hiera_small", sam_ckpt_path=sam_checkpoint,
+                             gdino_model_ckpt_path=gdino_checkpoint,
+                             gdino_processor_ckpt_path=gdino_processor or gdino_checkpoint, device=device)
+        else:
+            self.model = self._build_old(cls, sam_checkpoint, gdino_checkpoint, gdino_config,
+                                         sam_type or "vit_h", device)
+
+    @classmethod
+    def check(cls, sam_checkpoint: str | None = None, gdino_checkpoint: str | None = None, **_: Any
+              ) -> str | None:
+        return (missing_package("lang_sam", "install lang-segment-anything from its repository "
+                                            "(pip install -e <clone>)")
+                or missing_package("PIL", "install pillow")
+                or missing_file(sam_checkpoint, "segment.sam_checkpoint", "SAM checkpoint")
+                or missing_file(gdino_checkpoint, "segment.gdino_checkpoint", "GroundingDINO checkpoint"))
+
+    @staticmethod
+    def _build_old(cls: type, sam_checkpoint: str, gdino_checkpoint: str, gdino_config: str | None,
+                   sam_type: str, device: str) -> Any:
+        """The old LangSAM object, with GroundingDINO and SAM built from local files through
+        the names its module imports (its own constructor would fetch from the hub)."""
+        why = missing_file(gdino_config, "segment.gdino_config", "GroundingDINO config (GroundingDINO_SwinB.cfg.py)")
+        if why is not None:
+            raise BackendUnavailable(f"Lang-SAM (old API): {why}")
+        import torch
+
+        mod = sys.modules[cls.__module__]
+        needed = ("SLConfig", "build_model", "clean_state_dict", "sam_model_registry", "SamPredictor")
+        missing = [n for n in needed if not hasattr(mod, n)]
+        if missing:
+            raise BackendUnavailable(f"Lang-SAM (old API): {cls.__module__} lacks {', '.join(missing)}")
+        args = mod.SLConfig.fromfile(gdino_config)
+        args.device = device
+        gdino = mod.build_model(args)
+        state = torch.load(gdino_checkpoint, map_location="cpu", weights_only=True)
+        gdino.load_state_dict(mod.clean_state_dict(state["model"]), strict=False)
+        gdino.eval()
+        sam = mod.sam_model_registry[sam_type](checkpoint=sam_checkpoint)
+        sam.to(device=device)
+        obj = cls.__new__(cls)
+        obj.sam_type = sam_type
+        obj.return_prompts = False
+        obj.device = torch.device(device)
+        obj.groundingdino = gdino
+        obj.sam = mod.SamPredictor(sam)
+        return obj
+
+    def masks(self, rgb: np.ndarray, text: str) -> tuple[np.ndarray, np.ndarray]:
+        """All masks for `text`: (masks (N, H, W) bool, scores (N,))."""
+        img = np.ascontiguousarray(rgb)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"segment wants an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
+        shape = img.shape[:2]
+        pil = self._image.fromarray(img)
+        if self.generation == "old":
+            masks, _boxes, _phrases, logits = self.model.predict(pil, text, self.box_threshold, self.text_threshold)
+            return _as_masks(masks, shape), _to_numpy(logits).reshape(-1).astype(np.float64)
+        out = self.model.predict([pil], [text], self.box_threshold, self.text_threshold)[0]
+        m = _as_masks(out.get("masks", []), shape)
+        return m, _to_numpy(out.get("scores", np.zeros(len(m)))).reshape(-1).astype(np.float64)
+
+    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None) -> np.ndarray:
+        """rgb (H, W, 3) uint8 -> (H, W) bool mask of `text` (see choose_mask)."""
+        masks, scores = self.masks(rgb, text)
+        return choose_mask(masks, scores, hint_box)
