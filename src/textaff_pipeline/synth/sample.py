@@ -1,0 +1,233 @@
+"""Random but feasible ClipSpecs: the camera never looks past the scene photo, the object stays
+in view for the whole shot, the hand starts below the frame and reaches into the object at
+F_inter, and the contact region is large enough to be measured."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+from .geometry import apply_h
+from .render import ClipRenderer, scene_margin
+from .spec import (ACTIONS, MOTION_KINDS, ActionSpec, CameraPath, Channel, ClipSpec, HandSpec, MotionSpec,
+                   ObjectSpec, ToolSpec, Wave)
+from .textures import OBJECT_TEXTURES, SCENE_TEXTURES, TEXTURELESS
+
+log = logging.getLogger(__name__)
+
+# Skin tones (RGB) from light to dark; all inside the usual YCrCb skin box (Cr 138-173, Cb 77-127).
+SKIN_TONES = ((233, 188, 160), (222, 170, 135), (205, 150, 115), (186, 128, 95), (160, 105, 75),
+              (126, 82, 60))
+SLEEVES = ((40, 50, 90), (88, 90, 96), (45, 75, 55), (100, 36, 46), (32, 32, 36), (60, 86, 130))
+MIN_CONTACT_PX = 30  # at 456x256; scaled with the image area
+REF_SIZE = (456, 256)
+
+
+class SpecError(RuntimeError):
+    """No feasible spec was found for the requested options (after many tries)."""
+
+
+def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _waves(rng: np.random.Generator, n: int, amp: float, f_lo: float, f_hi: float) -> tuple[Wave, ...]:
+    return tuple(Wave(_u(rng, 0, amp), _u(rng, f_lo, f_hi), _u(rng, 0, 2 * np.pi)) for _ in range(n))
+
+
+def random_camera(rng: np.random.Generator, width: int, height: int, strength: float = 1.0) -> CameraPath:
+    """A hand-held head camera: slow sways (rotation, zoom, translation, mild perspective), a
+    drift, and a small fast shake. `strength` scales every amplitude."""
+    k = min(width / REF_SIZE[0], height / REF_SIZE[1])  # pixel lengths scale with the image
+    s = strength
+
+    def ch(amp: float, drift: float, shake: float) -> Channel:
+        return Channel(_waves(rng, 2, amp * s, 0.1, 0.45) + _waves(rng, 1, shake * s, 1.5, 4.0),
+                       _u(rng, -drift * s, drift * s))
+
+    return CameraPath(
+        center=((width - 1) / 2, (height - 1) / 2),
+        tx=ch(10 * k, 10 * k, 0.7 * k), ty=ch(7 * k, 6 * k, 0.6 * k),
+        rot=ch(0.03, 0.015, 0.002), log_zoom=ch(0.04, 0.03, 0.0),
+        gx=ch(1.2e-4 / k, 0.0, 0.0), gy=ch(1.0e-4 / k, 0.0, 0.0),
+    )
+
+
+def _camera_fits(cam: CameraPath, n: int, fps: float, t_obs: float, width: int, height: int) -> bool:
+    """Every frame's view lies inside the scene photo (world rect extended by the margin)."""
+    m = scene_margin(width, height) - 2
+    corners = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], dtype=np.float64)
+    for k in range(n):
+        w = apply_h(np.linalg.inv(cam.world_to_frame(k / fps, t_obs)), corners)
+        if (w[:, 0].min() < -m or w[:, 1].min() < -m or w[:, 0].max() > width - 1 + m
+                or w[:, 1].max() > height - 1 + m):
+            return False
+    return True
+
+
+def _in_view(pts: np.ndarray, width: int, height: int, margin: float) -> bool:
+    return bool(pts[:, 0].min() >= margin and pts[:, 1].min() >= margin
+                and pts[:, 0].max() <= width - 1 - margin and pts[:, 1].max() <= height - 1 - margin)
+
+
+def _pick_action(rng: np.random.Generator, motion: str | None, interaction: str | None) -> ActionSpec:
+    if interaction is None:
+        interaction = "tool" if rng.random() < 0.35 else "hand"
+    cands = [a for a in ACTIONS
+             if a.interaction == interaction and (motion is None or a.motion_hint == motion)]
+    if not cands:
+        cands = [a for a in ACTIONS if a.interaction == interaction]
+    return cands[int(rng.integers(len(cands)))]
+
+
+def _motion(rng: np.random.Generator, kind: str, k: float, x0: np.ndarray, center: np.ndarray,
+            shrink: float) -> MotionSpec:
+    """The paper's parameters for one motion kind. Rotations turn about (roughly) the object's
+    centre, as knobs and lids do; translations barely rotate. Canonical: a >= 0, b >= 0, psi and
+    phi in (-pi, pi], and a = psi = 0 when theta = 0."""
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    lever = x0 - center
+    psi_c = float(np.arctan2(lever[1], lever[0]))
+    r_c = float(np.hypot(*lever))
+    if kind == "rotation":
+        theta = sign * _u(rng, 0.6, 1.4) * shrink
+        a = max(4.0 * k, r_c * _u(rng, 0.8, 1.2))
+        psi = psi_c + float(rng.normal(0.0, 0.25))
+        b = _u(rng, 0.0, 6.0) * k * shrink
+    elif kind == "translation":
+        theta = 0.0 if rng.random() < 0.3 else sign * _u(rng, 0.0, 0.03)
+        a = _u(rng, 5.0, 20.0) * k
+        psi = _u(rng, -np.pi, np.pi)
+        b = _u(rng, 35.0, 90.0) * k * shrink
+        if theta == 0.0:  # canonical form: with no rotation, a and psi are unidentifiable -> 0
+            a, psi = 0.0, 0.0
+    elif kind == "mixed":
+        theta = sign * _u(rng, 0.3, 0.9) * shrink
+        a = max(4.0 * k, r_c * _u(rng, 0.6, 1.4))
+        psi = psi_c + float(rng.normal(0.0, 0.6))
+        b = _u(rng, 20.0, 60.0) * k * shrink
+    else:
+        raise ValueError(f"unknown motion kind {kind!r}; known: {', '.join(MOTION_KINDS)}")
+    phi = _u(rng, -np.pi, np.pi)
+    psi = float(np.arctan2(np.sin(psi), np.cos(psi)))  # wrapped to (-pi, pi]
+    return MotionSpec(kind, float(theta), float(a), psi, float(b), phi)
+
+
+def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, fps: float = 30.0, *,
+                motion: str | None = None, interaction: str | None = None, scene: str | None = None,
+                action: ActionSpec | None = None, span_s: tuple[float, float] = (1.0, 3.0),
+                max_tries: int = 60) -> ClipSpec:
+    """Draw a feasible ClipSpec. `motion`: rotation | translation | mixed (default: the verb's);
+    `interaction`: hand | tool (default: 35 % tool); `scene`: a texture name or "textureless";
+    `span_s`: range of t_inter - t_obs in seconds. Raises SpecError if nothing fits."""
+    if motion is not None and motion not in MOTION_KINDS:
+        raise ValueError(f"unknown motion kind {motion!r}; known: {', '.join(MOTION_KINDS)}")
+    if interaction not in (None, "hand", "tool"):
+        raise ValueError(f"interaction must be 'hand' or 'tool', not {interaction!r}")
+    k = min(width / REF_SIZE[0], height / REF_SIZE[1])
+    act = action or _pick_action(rng, motion, interaction)
+    kind = motion or act.motion_hint
+    scene_name = scene or SCENE_TEXTURES[int(rng.integers(len(SCENE_TEXTURES)))]
+    if scene_name != TEXTURELESS and scene_name not in SCENE_TEXTURES + OBJECT_TEXTURES:
+        raise ValueError(f"unknown scene {scene_name!r}; known: {', '.join(SCENE_TEXTURES)}, {TEXTURELESS}")
+
+    # timing: t_obs >= 0.3 s into the shot, a 1-3 s span, >= 1.2 s after t_inter
+    fo = max(int(np.ceil(0.3 * fps)), int(round(_u(rng, 0.3, 0.9) * fps)))
+    fi = fo + max(1, int(round(_u(rng, *span_s) * fps)))
+    n = fi + max(int(np.ceil(1.2 * fps)), int(round(_u(rng, 1.2, 1.6) * fps))) + 1
+    t_obs = fo / fps
+
+    strength = 1.0
+    for _ in range(max_tries):
+        cam = random_camera(rng, width, height, strength)
+        if _camera_fits(cam, n, fps, t_obs, width, height):
+            break
+        strength *= 0.8
+    else:
+        raise SpecError("no camera path stays inside the scene photo")
+
+    seed = int(rng.integers(0, 2 ** 31 - 1))
+    tool = None
+    if act.tool is not None:
+        tool = ToolSpec(act.tool, _u(rng, 92.0, 112.0), 0.8)
+    obj_textures = [t for t in OBJECT_TEXTURES if t != scene_name]
+    min_px = MIN_CONTACT_PX * k * k
+    for attempt in range(max_tries):
+        ow = float(np.clip(_u(rng, 45, 90) * k, 40 * k, 90 * k))
+        oh = float(np.clip(_u(rng, 40, 80) * k, 40 * k, 90 * k))
+        obj = ObjectSpec(
+            texture=obj_textures[int(rng.integers(len(obj_textures)))],
+            crop=(_u(rng, 0, 1), _u(rng, 0, 1)), tex_zoom=_u(rng, 0.5, 1.2),
+            shape=("rect", "rounded", "ellipse")[int(rng.integers(3))], size=(ow, oh),
+            center=(_u(rng, 0.3, 0.7) * width, _u(rng, 0.28, 0.5) * height), angle=_u(rng, -0.25, 0.25))
+        tone = np.asarray(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))]) + rng.integers(-5, 6, size=3)
+        hand = HandSpec(
+            skin=tuple(int(v) for v in np.clip(tone, 0, 255)),
+            sleeve=SLEEVES[int(rng.integers(len(SLEEVES)))],
+            scale=_u(rng, 0.9, 1.15) * k, angle=_u(rng, -0.35, 0.35), contact_u=_u(rng, -0.3, 0.3),
+            depth=(_u(rng, 8, 15) if tool is not None else _u(rng, 7, 13)) * k,
+            approach_frames=min(fi, int(round(_u(rng, 0.6, 1.3) * fps))), approach_shift=(0.0, 0.0),
+            approach_turn=_u(rng, -0.4, 0.4), shoulder=(_u(rng, 0.55, 0.95), _u(rng, 1.6, 2.2)))
+        dummy = MotionSpec(kind, 0.0, 0.0, 0.0, 0.0, 0.0)
+        spec = ClipSpec(seed=seed, width=width, height=height, fps=float(fps), n_frames=n, frame_obs=fo,
+                        frame_inter=fi, scene=scene_name, scene_zoom=_u(rng, 1.0, 1.4),
+                        scene_crop=(_u(rng, 0, 1), _u(rng, 0, 1)), scene_flip=bool(rng.random() < 0.5),
+                        camera=cam, obj=obj, hand=hand, motion=dummy, action=act, tool=tool)
+        r = ClipRenderer(spec)
+        region, x0 = r.contact()
+        if region.sum() < min_px:
+            log.debug("attempt %d: contact region of %d px is too small", attempt, int(region.sum()))
+            continue
+        if not all(_in_view(r.object_outline(j), width, height, 4 * k) for j in range(0, fi + 1)):
+            log.debug("attempt %d: the camera loses the object before t_inter", attempt)
+            continue
+        with_approach = _with_approach(r, spec, rng, k)
+        if with_approach is None:
+            log.debug("attempt %d: no approach keeps the hand out of the first frames", attempt)
+            continue
+        r = r.retarget(with_approach)
+        mot = _fit_motion(r, rng, kind, k, x0, np.asarray(obj.center), max_tries)
+        if mot is None:
+            log.debug("attempt %d: no %s motion keeps the object in view", attempt, kind)
+            continue
+        return replace(with_approach, motion=mot)
+    raise SpecError(f"no feasible {kind} {act.interaction} clip found in {max_tries} tries")
+
+
+def _with_approach(r: ClipRenderer, spec: ClipSpec, rng: np.random.Generator, k: float) -> ClipSpec | None:
+    """Choose where the hand comes from: far enough below that it is out of the frame when the
+    approach starts (from the bottom edge, mostly down-right, like a right arm)."""
+    start = spec.frame_inter - spec.hand.approach_frames
+    gamma = _u(rng, -0.35, 0.7)
+    direction = np.array([np.sin(gamma), np.cos(gamma)])
+    hs = spec.hand
+    # outline of hand (+ tool) at the start pose with no shift, in world px
+    base = replace(spec, hand=replace(hs, approach_shift=(0.0, 0.0)))
+    rb = r.retarget(base)
+    hw = rb.world_to_frame(start)
+    world = apply_h(np.linalg.inv(hw), rb.hand_outline(start))  # (K, 2)
+    for length in np.arange(40.0, 900.0, 10.0) * k:
+        pts = apply_h(hw, world + length * direction)
+        if pts[:, 1].min() > spec.height + 2:
+            shift = (float(length * direction[0]), float(length * direction[1]))
+            return replace(spec, hand=replace(hs, approach_shift=shift))
+    return None
+
+
+def _fit_motion(r: ClipRenderer, rng: np.random.Generator, kind: str, k: float, x0: np.ndarray,
+                center: np.ndarray, max_tries: int) -> MotionSpec | None:
+    """Draw motion parameters until the object stays in view for the rest of the shot; shrink
+    the motion gradually when the draws keep failing."""
+    spec = r.spec
+    shrink = 1.0
+    for i in range(max_tries):
+        mot = _motion(rng, kind, k, x0, center, shrink)
+        rr = r.retarget(replace(spec, motion=mot))
+        if all(_in_view(rr.object_outline(j), spec.width, spec.height, 6 * k)
+               for j in range(spec.frame_inter + 1, spec.n_frames)):
+            return mot
+        if i >= 10:
+            shrink *= 0.93
+    return None
