@@ -164,18 +164,72 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
 
 
 @app.command()
-def synth(out: Path = typer.Argument(..., help="Output folder."),
+def synth(out: Path = typer.Argument(..., help="Output folder (must be new or empty)."),
           clips: int = typer.Option(8, "--clips", "-n"),
           seed: int = typer.Option(0, "--seed"),
           layout: str = typer.Option("local", "--layout", help="local | epic | ego4d"),
           width: int = typer.Option(456, "--width"),
           height: int = typer.Option(256, "--height"),
-          fps: float = typer.Option(30.0, "--fps")) -> None:
+          fps: Optional[float] = typer.Option(None, "--fps", help="Default 30; epic: 60, the rate EPIC's "
+                                              "frames and detections are numbered at."),
+          clips_per_video: Optional[int] = typer.Option(None, "--clips-per-video", help="Default 2-3 at random."),
+          textureless: int = typer.Option(0, "--textureless", help="How many clips show a textureless wall."),
+          motion: Optional[str] = typer.Option(None, "--motion", help="rotation | translation | mixed"),
+          interaction: Optional[str] = typer.Option(None, "--interaction", help="hand | tool"),
+          codec: str = typer.Option("libx264", "--codec", help="libx264 | mpeg4"),
+          crf: int = typer.Option(23, "--crf")) -> None:
     """Write synthetic egocentric clips with exact ground truth (ground_truth.jsonl)."""
     from .synth import write_layout
 
-    root = write_layout(out, n_clips=clips, seed=seed, layout=layout, width=width, height=height, fps=fps)
+    if fps is None:
+        fps = 60.0 if layout == "epic" else 30.0
+    try:
+        root = write_layout(out, n_clips=clips, seed=seed, layout=layout, width=width, height=height, fps=fps,
+                            clips_per_video=clips_per_video, textureless=textureless, motion=motion,
+                            interaction=interaction, codec=codec, crf=crf)
+    except (ValueError, FileExistsError) as e:
+        _fail(str(e))
     typer.echo(f"wrote {clips} synthetic clips ({layout} layout) to {root}")
+
+
+@app.command()
+def classify(
+    root: Path = typer.Argument(..., help="Dataset root."),
+    source: str = typer.Option("local", "--source", "-s"),
+    out: Path = typer.Option(..., "--out", "-o", help="Run folder whose cache a later build reuses."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c"),
+    set_: list[str] = typer.Option([], "--set", help="Config override key=value, repeatable."),
+    limit: Optional[int] = typer.Option(None, "--limit"),
+    split: Optional[str] = typer.Option(None, "--split"),
+    times: Optional[str] = typer.Option(None, "--times"),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Run the interaction classification alone over a source: writes OUT/classify.parquet and the
+    answer cache that `textaff build --out OUT` then reuses."""
+    _setup_logging(verbose)
+    from .config import ConfigError, load_config
+    from .sources.base import SourceError, build_source
+    from .stages.classify import classify_refs
+
+    try:
+        cfg = load_config(config, _parse_sets(set_))
+    except ConfigError as e:
+        _fail(str(e))
+    opts = {k: v for k, v in (("split", split), ("times", times)) if v is not None}
+    try:
+        src = build_source(source, root.resolve(), opts)
+        src.validate()
+        refs = src.clips()
+    except SourceError as e:
+        _fail(str(e))
+    refs = refs if limit is None else refs[:limit]
+    out.mkdir(parents=True, exist_ok=True)
+    df = classify_refs(refs, cfg, out)
+    ok = df["error_type"].isna()
+    typer.echo(f"classified {int(ok.sum())}/{len(df)} clips: {int((df['interaction'] == 'hand').sum())} hand, "
+               f"{int((df['interaction'] == 'tool').sum())} tool; table {out / 'classify.parquet'}")
+    if not ok.all():
+        typer.echo(f"{int((~ok).sum())} clips failed; rerun to retry them (answers are cached)", err=True)
 
 
 def main() -> None:  # pragma: no cover

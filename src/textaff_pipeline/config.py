@@ -43,9 +43,26 @@ class ClassifyConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
-    backend: str = "auto"  # "auto" (source detections if present, else offline) | "file" | "offline"
+    backend: str = "auto"  # "auto" (the source's detections file) | "file" | "doh" (run 100DOH)
     hand_threshold: float = 0.5
     object_threshold: float = 0.5
+    doh_repo: str | None = None  # 100DOH: path of a built hand_object_detector checkout
+    checkpoint: str | None = None  # 100DOH: faster_rcnn checkpoint (.pth), a local file
+    doh_cfg: str | None = None  # 100DOH: its YAML config (defaults to the repo's res101)
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    backend: str = "offline"  # "offline" (skin / documented tool rule) | "langsam"
+    sam_type: str | None = None
+    sam_checkpoint: str | None = None  # local files only; nothing is downloaded
+    gdino_checkpoint: str | None = None
+    gdino_processor: str | None = None
+    gdino_config: str | None = None
+    device: str = "cpu"
+    box_threshold: float = 0.3
+    text_threshold: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -70,6 +87,7 @@ class HomographyConfig:
     min_inlier_spread: float = 0.02  # inliers' convex hull must cover this share of the image
     refine_border_px: int = 4  # features this close to the warped image's edge are not used
     polish_iters: int = 2  # least-squares refits on the inliers after the robust estimate
+    track_direct: bool = True  # also match each tracking frame to F_inter directly (no drift)
     sift_contrast: float = 0.02  # SIFT contrastThreshold (OpenCV's default 0.04 finds fewer)
 
 
@@ -93,8 +111,14 @@ class TrackConfig:
     levels: int = 3
     fb_threshold_px: float = 1.0  # forward-backward consistency
     min_points: int = 6
-    checkpoint: str | None = None  # CoTracker checkpoint path
+    checkpoint: str | None = None  # CoTracker checkpoint path (a local file)
+    device: str = "cpu"
+    window_len: int = 60  # CoTracker model window
+    chunk_len: int = 60  # frames per CoTracker call (bounds memory)
+    chunk_overlap: int = 8
+    cotracker_v2: bool = False
     compensate_motion: bool = True  # LK: undo each frame's similarity motion, track the remainder
+    compensate_min_deg: float = 0.25  # ... when it turns (or zooms by the same arc) at least this
 
 
 @dataclass(frozen=True)
@@ -119,6 +143,7 @@ class RunConfig:
     frames: FramesConfig = field(default_factory=FramesConfig)
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     detect: DetectConfig = field(default_factory=DetectConfig)
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     contact: ContactConfig = field(default_factory=ContactConfig)
     track: TrackConfig = field(default_factory=TrackConfig)

@@ -1,10 +1,11 @@
 """Contact: the hand (or tool) mask in F_inter intersected with the object box, projected into
 F_obs, a GMM fitted to it, points sampled and blurred into a heatmap (vision/contact.py).
 
-Offline segmentation (the default; Lang-SAM is the paper's model):
-- hand: skin-colour pixels inside the hand box;
-- tool: the hand box grown by `contact.tool_grow` on each side, minus skin pixels — the held
-  tool's pixels next to the hand — since a tool has no fixed colour.
+The hand or tool mask comes from the segmenter named by `segment.backend` (backends/segment.py):
+"offline" (default) — skin-colour pixels inside the hand box for hands; for tools the hand box
+grown by `contact.tool_grow` on each side minus skin pixels (the held tool next to the hand,
+since a tool has no fixed colour) — or "langsam" (the paper's Lang-SAM, prompted with "hand" or
+the tool's name, local checkpoints).
 """
 
 from __future__ import annotations
@@ -13,23 +14,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ..types import Box, ClipError, ClipRef, ClipState
-from ..vision.contact import contact_heatmap, contact_region, skin_mask
+from ..types import ClipError, ClipRef, ClipState
+from ..backends.registry import create_from_config
+from ..vision.contact import contact_heatmap, contact_region
 from .base import StageContext
-
-
-def _box_mask(shape: tuple[int, int], box: Box) -> np.ndarray:
-    h, w = shape
-    m = np.zeros((h, w), dtype=bool)
-    x1, y1 = max(0, int(np.floor(box.x1))), max(0, int(np.floor(box.y1)))
-    x2, y2 = min(w, int(np.ceil(box.x2))), min(h, int(np.ceil(box.y2)))
-    m[y1:y2, x1:x2] = True
-    return m
-
-
-def _grow(box: Box, frac: float) -> Box:
-    dx, dy = frac * (box.x2 - box.x1), frac * (box.y2 - box.y1)
-    return Box(box.x1 - dx, box.y1 - dy, box.x2 + dx, box.y2 + dy)
 
 
 class ContactStage:
@@ -38,6 +26,7 @@ class ContactStage:
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.contact
+        self.segmenter = create_from_config("segmenter", ctx.config.segment, tool_grow=self.cfg.tool_grow)
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -46,11 +35,8 @@ class ContactStage:
         cfg = self.cfg
         assert state.hand_box is not None and state.object_box is not None
         rgb = state.frames[state.i_inter]  # (H, W, 3)
-        skin = skin_mask(rgb)  # (H, W) bool
-        if state.interaction == "tool":
-            region_src = _box_mask(skin.shape, _grow(state.hand_box, cfg.tool_grow)) & ~skin
-        else:
-            region_src = _box_mask(skin.shape, state.hand_box) & skin
+        prompt = (state.tool or "tool") if state.interaction == "tool" else "hand"
+        region_src = self.segmenter.segment(rgb, prompt, state.hand_box)  # (H, W) bool
         region = contact_region(region_src, state.object_box, cfg.box_pad_px)  # (H, W) bool
         n = int(region.sum())
         state.quality["contact_pixels"] = n

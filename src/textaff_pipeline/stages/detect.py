@@ -9,10 +9,10 @@ Backends (config `detect.backend`):
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
-from ..backends.detections_io import (detections_for_frames, detections_for_times, load_detections,
-                                      scale_detections)
+from ..backends.detections_formats import load_detections
+from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
 from ..vision.handobj import interacting_pair
 from .base import StageContext
@@ -25,25 +25,25 @@ class DetectStage:
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.detect
         self._video: str | None = None
-        self._dets: dict[int, FrameDetections] = {}
+        self._dets: Mapping[int, FrameDetections] = {}
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
 
-    def _video_dets(self, ref: ClipRef) -> dict[int, FrameDetections]:
+    def _video_dets(self, ref: ClipRef, native: tuple[int, int] | None) -> Mapping[int, FrameDetections]:
         if ref.detections_path is None:
             raise ClipError("no_detections",
                             f"no detections file for video {ref.video_id} (expected detections/"
                             f"{ref.video_id}.jsonl under the source root)")
         if self._video != ref.detections_path:
-            self._dets = load_detections(ref.detections_path, ref.detections_format or "jsonl")
+            self._dets = load_detections(ref.detections_path, ref.detections_format or "jsonl", native)
             self._video = ref.detections_path
         return self._dets
 
     def process(self, state: ClipState) -> ClipState:
         if self.cfg.backend not in ("auto", "file"):
             raise ClipError("bad_backend", f"detect.backend {self.cfg.backend!r} is not available")
-        dets = self._video_dets(state.ref)
+        dets = self._video_dets(state.ref, state.native_size)
         w, h = state.image_size
         nw, nh = state.native_size or (w, h)
         sx, sy = w / nw, h / nh
@@ -55,7 +55,7 @@ class DetectStage:
                                               ref.detections_frame_base)
         state.detections = [scale_detections(d, sx, sy) for d in frame_dets]
         pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
-                                self.cfg.object_threshold)
+                                self.cfg.object_threshold, require_touch=state.interaction != "tool")
         if pair is None or pair.obj is None:
             raise ClipError("no_contact", f"no hand in contact with a detected object in F_inter "
                             f"(frame {state.frame_indices[state.i_inter]})")

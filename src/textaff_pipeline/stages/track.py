@@ -4,7 +4,8 @@ F_obs with the homography chain.
 Points are tracked on the manipulated object (its box in F_inter: the object moves rigidly
 with the hand), and the contact point's own motion is recovered by a per-frame similarity fit
 applied to the contact centroid (DESIGN.md: the median of tracked features drifts under
-rotation). Backends: "lk" (offline pyramidal Lucas-Kanade); CoTracker comes with issue 5.
+rotation). Backends (`track.backend`, backends/tracker.py): "lk" (offline pyramidal
+Lucas-Kanade with a forward-backward check) or "cotracker" (a local CoTracker checkpoint).
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ import numpy as np
 
 from ..types import ClipError, ClipRef, ClipState
 from ..vision.homography import project_points
-from ..vision.track import contact_point_motion, select_track_points, track_lk
+from ..backends.registry import create_from_config
+from ..vision.masks import box_region
+from ..vision.track import contact_point_motion, select_track_points
 from .base import StageContext
-from .contact import _box_mask
 
 
 class TrackStage:
@@ -27,8 +29,7 @@ class TrackStage:
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.track
         self.window = ctx.config.frames.track_seconds
-        if self.cfg.backend != "lk":
-            raise ValueError(f"track.backend {self.cfg.backend!r} is not available (only 'lk')")
+        self.tracker = create_from_config("tracker", self.cfg)
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -38,11 +39,11 @@ class TrackStage:
         ti, te = state.i_inter, state.i_end
         grays = state.grays[ti:te + 1]  # T x (H, W)
         assert state.object_box is not None
-        support = _box_mask(grays[0].shape, state.object_box)
+        support = box_region(grays[0].shape, state.object_box)
         pts0 = select_track_points(grays[0], support, cfg.max_points)  # (N, 2)
         if len(pts0) < cfg.min_points:
             raise ClipError("track_failed", f"only {len(pts0)} trackable points on the object")
-        tracks, visible = track_lk(grays, pts0, cfg)  # (T, N, 2), (T, N)
+        tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0)  # (T, N, 2), (T, N)
         anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,)
         cp, valid = contact_point_motion(tracks, visible, anchor)  # (T, 2), (T,)
         out, ts = [], []

@@ -53,13 +53,14 @@ def boxes_touch(a: Box, b: Box, pad: float = 0.0) -> bool:
     return (min(a.x2, b.x2) + pad > max(a.x1, b.x1)) and (min(a.y2, b.y2) + pad > max(a.y1, b.y1))
 
 
-def interacting_pair(det: FrameDetections, hand_threshold: float, object_threshold: float
-                     ) -> HandObjectPair | None:
+def interacting_pair(det: FrameDetections, hand_threshold: float, object_threshold: float,
+                     require_touch: bool = True) -> HandObjectPair | None:
     """The pair that carries the interaction in F_inter: among hands in contact with a matched
-    object whose box touches the hand box, the one with the highest hand score; a portable
+    object (whose box touches the hand box, unless `require_touch` is off — a held tool bridges
+    the gap in tool-object interactions), the one with the highest hand score; a portable
     contact wins over a stationary one (the object is about to move with the hand)."""
     cands = [p for p in match_hands(det, hand_threshold, object_threshold)
-             if p.obj is not None and boxes_touch(p.hand.box, p.obj.box)]
+             if p.obj is not None and (not require_touch or boxes_touch(p.hand.box, p.obj.box))]
     if not cands:
         return None
     cands.sort(key=lambda p: (p.hand.state == "portable", p.hand.score), reverse=True)
@@ -67,11 +68,16 @@ def interacting_pair(det: FrameDetections, hand_threshold: float, object_thresho
 
 
 def moving_boxes(det: FrameDetections, hand_threshold: float, object_threshold: float) -> list[Box]:
-    """Boxes to mask out of feature matching in one frame: every hand, and every object held by
-    a hand in portable contact (objects in stationary contact stay as background)."""
+    """Boxes to mask out of feature matching in one frame: every hand, every object held by a
+    hand in portable contact, and every object touching such a hand (a held tool); objects in
+    stationary contact stay as background."""
     out = []
     for p in match_hands(det, hand_threshold, object_threshold):
         out.append(p.hand.box)
-        if p.obj is not None and p.hand.state == "portable":
+        if p.hand.state != "portable":
+            continue
+        if p.obj is not None:
             out.append(p.obj.box)
+        out += [o.box for o in det.objects if o.score >= object_threshold and o is not p.obj
+                and boxes_touch(p.hand.box, o.box)]
     return out
