@@ -22,7 +22,7 @@ class FitStage:
 
     def process(self, state: ClipState) -> ClipState:
         assert state.trajectory is not None and state.trajectory_t is not None
-        res = fit_curve(state.trajectory_t, state.trajectory, self.cfg, state.seed)
+        res = fit_curve(state.trajectory_t, state.trajectory, self.cfg, state.seed, size=state.image_size)
         if not res.success:
             raise ClipError("fit_failed", f"curve fit did not converge (rmse {res.rmse:.2f} px)")
         params = {n: float(v) for n, v in zip(PARAM_NAMES, res.params.as_array())}

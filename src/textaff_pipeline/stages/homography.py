@@ -34,11 +34,13 @@ class HomographyStage:
             boxes = moving_boxes(det, self.det_cfg.hand_threshold, self.det_cfg.object_threshold)
             masks.append(boxes_mask((h, w), boxes, cfg.mask_pad) if (cfg.mask_moving and boxes) else None)
         chain = build_chain(grays, masks, state.i_obs, state.i_inter, state.i_end, cfg)
-        state.quality["hom_inliers"] = [int(link.n_inliers) for link in chain.links]
+        # figures of the links that carry F_inter -> F_obs (the obs-span chain and its refinement)
+        obs_links = [ln for ln in chain.links if ln.kind in ("chain", "refine") and ln.ok]
+        state.quality["hom_inliers"] = [int(ln.n_inliers) for ln in obs_links]
         state.quality["hom_skipped"] = len(chain.skipped)
         state.quality["hom_refined"] = bool(chain.refined)
-        if chain.links:
-            state.quality["hom_reproj_px"] = float(chain.links[-1].inlier_rmse)
+        if obs_links:
+            state.quality["hom_reproj_px"] = float(obs_links[-1].inlier_rmse)
         if not chain.ok or state.i_inter not in chain.H_to_obs:
             raise ClipError("homography_failed", chain.reason or "F_inter could not be mapped into F_obs")
         state.H_to_obs = chain.H_to_obs
