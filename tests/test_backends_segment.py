@@ -68,6 +68,18 @@ def test_offline_tool_is_grown_box_minus_skin():
         S.OfflineSegmenter().segment(rgb, "hand", None)
 
 
+def test_offline_tool_keeps_skin_coloured_tool_pixels_outside_the_hand_box():
+    """A wooden (skin-coloured) tool: with the hand box given, only skin inside it is removed."""
+    rgb, hand, tool = scene()
+    rgb[tool] = SKIN
+    hand_box = Box(50, 40, 100, 80)
+    tool_box = Box(100, 55, 140, 65)
+    m = S.OfflineSegmenter(tool_grow=0.0).segment(rgb, "spoon", tool_box, hand_box=hand_box)
+    assert np.array_equal(m, tool)  # the whole tool box, none of the hand
+    m_nohand = S.OfflineSegmenter(tool_grow=0.0).segment(rgb, "spoon", tool_box)
+    assert m_nohand.sum() < tool.sum() // 2  # without it, the skin rule eats the wooden tool
+
+
 def test_choose_mask_by_overlap_then_score():
     a, b, c = rect(0, 20, 0, 20), rect(50, 90, 50, 90), rect(52, 88, 40, 100)
     masks = np.stack([a, b, c])

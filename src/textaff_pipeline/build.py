@@ -57,24 +57,27 @@ def open_run(out: str | Path, cfg: RunConfig, spec: BuildSpec) -> tuple[RunLayou
             raise RunMismatch(
                 f"{layout.root} was built with a different config or source ({'; '.join(diffs[:5])}); "
                 "use a new --out folder, or rerun with the original settings")
-        created = False
-    else:
+    # the source is read and validated before anything is written
+    refs = None if layout.manifest.is_file() else _source_refs(spec)
+    created = not layout.config.is_file()
+    if created:
         layout.root.mkdir(parents=True, exist_ok=True)
         doc = {"textaff_version": __version__, "config_hash": config_hash, **_identity(cfg, spec)}
         write_text(layout.config, yaml.safe_dump(doc, sort_keys=True))
-        created = True
     layout.make_dirs()
-    if not layout.manifest.is_file():
-        _freeze_manifest(layout, cfg, spec)
+    if refs is not None:
+        _freeze_manifest(layout, cfg, refs)
     return layout, config_hash, created
 
 
-def _freeze_manifest(layout: RunLayout, cfg: RunConfig, spec: BuildSpec) -> None:
+def _source_refs(spec: BuildSpec) -> list:
     source = build_source(spec.source, spec.root, spec.source_options)
     source.validate()
     refs = source.clips()
-    if spec.limit is not None:
-        refs = refs[: spec.limit]
+    return refs if spec.limit is None else refs[: spec.limit]
+
+
+def _freeze_manifest(layout: RunLayout, cfg: RunConfig, refs: list) -> None:
     size = max(1, int(cfg.shard_size))
     shard_ids = [i // size for i in range(len(refs))]
     # clips.parquet first: the manifest's presence means both are complete.

@@ -33,8 +33,14 @@ def _parse_sets(sets: list[str]) -> dict[str, Any]:
 
 
 def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    """Console shows warnings (info with -v); the per-unit log files in the run folder get info
+    regardless, since the level is set on the console handler, not on the loggers."""
+    handler = logging.StreamHandler()
+    handler.setLevel(logging.INFO if verbose else logging.WARNING)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
 
 
 @app.command()

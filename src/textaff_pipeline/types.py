@@ -128,6 +128,7 @@ class ClipState:
     detections: list[FrameDetections] = field(default_factory=list)  # one per frames entry
     hand_box: Box | None = None  # the interacting hand in F_inter
     object_box: Box | None = None  # the manipulated object in F_inter
+    tool_box: Box | None = None  # tool interactions: the held tool in F_inter, when detected
     # homography: H_to_obs[k] maps pixels of frames[k] into F_obs, for every k used
     H_to_obs: dict[int, np.ndarray] = field(default_factory=dict)  # k -> (3, 3)
     # contact

@@ -51,9 +51,11 @@ class Detector(Protocol):
 
 @runtime_checkable
 class Segmenter(Protocol):
-    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None) -> np.ndarray:
+    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
+                hand_box: Box | None = None) -> np.ndarray:
         """rgb: (H, W, 3) uint8; text: what to segment ("hand" or a tool's name); hint_box: where
-        the target is expected (the interacting hand's box), pixels. -> (H, W) bool"""
+        the target is expected (the hand's box; for a tool, its detected box or the hand's),
+        pixels; hand_box: the interacting hand's box (tool prompts). -> (H, W) bool"""
         ...
 
 

@@ -2,9 +2,10 @@
 
 Backends (kind "segmenter"):
 - "offline" (default, no model): a hand is the skin-coloured pixels inside the hand box; a tool
-  is the hand box grown by `tool_grow` of its width / height on each side (0.5: the box
-  doubles in each direction), minus skin pixels — the held tool's pixels around the hand,
-  since a tool has no fixed colour.
+  is the hint box (the held tool's detected box, or the hand box) grown by `tool_grow` of its
+  width / height on each side (0.5: the box doubles in each direction), minus the hand's skin
+  pixels — skin inside `hand_box` when it is given, else all skin — since a tool has no fixed
+  colour (and a wooden one can pass the skin rule).
 - "langsam": Lang-SAM (GroundingDINO boxes from the text, SAM masks in them) from local
   checkpoints only, for both API generations of the `lang_sam` package:
   * old (up to 2024-04): `predict(image_pil, text_prompt, box_threshold, text_threshold)` ->
@@ -66,8 +67,10 @@ class OfflineSegmenter:
     def check(cls, **_: Any) -> str | None:
         return None
 
-    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None) -> np.ndarray:
-        """rgb (H, W, 3) uint8; hint_box: the interacting hand's box (required). -> (H, W) bool"""
+    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
+                hand_box: Box | None = None) -> np.ndarray:
+        """rgb (H, W, 3) uint8; hint_box: the hand's box, or for tools the tool's or hand's box
+        (required); hand_box: the interacting hand's box, for tool prompts. -> (H, W) bool"""
         if hint_box is None:
             raise ValueError("offline segmentation needs the hand box (hint_box)")
         from ..vision.contact import skin_mask
@@ -75,7 +78,8 @@ class OfflineSegmenter:
         skin = skin_mask(rgb)  # (H, W) bool
         if is_hand_prompt(text):
             return skin & box_region(skin.shape, hint_box)
-        return box_region(skin.shape, grow_box(hint_box, self.tool_grow)) & ~skin
+        hand_skin = skin if hand_box is None else skin & box_region(skin.shape, hand_box)
+        return box_region(skin.shape, grow_box(hint_box, self.tool_grow)) & ~hand_skin
 
 
 # ---------------------------------------------------------------------------------------------
@@ -227,7 +231,8 @@ class LangSAMSegmenter:
         m = _as_masks(out.get("masks", []), shape)
         return m, _to_numpy(out.get("scores", np.zeros(len(m)))).reshape(-1).astype(np.float64)
 
-    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None) -> np.ndarray:
-        """rgb (H, W, 3) uint8 -> (H, W) bool mask of `text` (see choose_mask)."""
+    def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
+                hand_box: Box | None = None) -> np.ndarray:
+        """rgb (H, W, 3) uint8 -> (H, W) bool mask of `text` (see choose_mask); hand_box unused."""
         masks, scores = self.masks(rgb, text)
         return choose_mask(masks, scores, hint_box)

@@ -1,11 +1,13 @@
 """Contact: the hand (or tool) mask in F_inter intersected with the object box, projected into
 F_obs, a GMM fitted to it, points sampled and blurred into a heatmap (vision/contact.py).
 
-The hand or tool mask comes from the segmenter named by `segment.backend` (backends/segment.py):
-"offline" (default) — skin-colour pixels inside the hand box for hands; for tools the hand box
-grown by `contact.tool_grow` on each side minus skin pixels (the held tool next to the hand,
-since a tool has no fixed colour) — or "langsam" (the paper's Lang-SAM, prompted with "hand" or
-the tool's name, local checkpoints).
+The hand or tool mask comes from the segmenter named by `segment.backend` (backends/segment.py),
+given a hint box: the hand box for hands; for tools the held tool's detected box (the object
+other than the target that overlaps the hand box), or, when none is detected, the hand box grown
+by `contact.tool_grow` on each side. "offline" (default) segments skin pixels inside the hint box
+for hands and, for tools, the hint box minus the hand's skin pixels (a tool has no fixed colour,
+and a wooden one passes the skin rule); "langsam" is
+the paper's Lang-SAM, prompted with "hand" or the tool's name (local checkpoints).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from ..types import ClipError, ClipRef, ClipState
 from ..backends.registry import create_from_config
+from ..backends.segment import grow_box
 from ..vision.contact import contact_heatmap, contact_region
 from .base import StageContext
 
@@ -26,7 +29,8 @@ class ContactStage:
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.contact
-        self.segmenter = create_from_config("segmenter", ctx.config.segment, tool_grow=self.cfg.tool_grow)
+        # the tool hint is grown here (when no tool box is detected), not in the segmenter
+        self.segmenter = create_from_config("segmenter", ctx.config.segment, tool_grow=0.0)
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -35,8 +39,12 @@ class ContactStage:
         cfg = self.cfg
         assert state.hand_box is not None and state.object_box is not None
         rgb = state.frames[state.i_inter]  # (H, W, 3)
-        prompt = (state.tool or "tool") if state.interaction == "tool" else "hand"
-        region_src = self.segmenter.segment(rgb, prompt, state.hand_box)  # (H, W) bool
+        if state.interaction == "tool":
+            prompt = state.tool or "tool"
+            hint = state.tool_box or grow_box(state.hand_box, cfg.tool_grow)
+        else:
+            prompt, hint = "hand", state.hand_box
+        region_src = self.segmenter.segment(rgb, prompt, hint, hand_box=state.hand_box)  # (H, W) bool
         region = contact_region(region_src, state.object_box, cfg.box_pad_px)  # (H, W) bool
         n = int(region.sum())
         state.quality["contact_pixels"] = n

@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 from ..backends.detections_formats import load_detections
 from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
-from ..vision.handobj import interacting_pair
+from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
 
@@ -60,6 +60,9 @@ class DetectStage:
             raise ClipError("no_contact", f"no hand in contact with a detected object in F_inter "
                             f"(frame {state.frame_indices[state.i_inter]})")
         state.hand_box, state.object_box = pair.hand.box, pair.obj.box
+        if state.interaction == "tool":
+            tool = held_tool(state.detections[state.i_inter], pair, self.cfg.object_threshold)
+            state.tool_box = None if tool is None else tool.box
         state.quality["detect_source"] = "file"
         state.quality["hand_side"] = pair.hand.side
         return state

@@ -197,7 +197,7 @@ ACTIONS: tuple[ActionSpec, ...] = (
     _a("move pan with pasta", "move-with", 11, "pan", 5, ("pan", "pasta"), (5, 45),
        "#C C moves the pan with pasta", "move", "mixed"),
     _a("turn box", "turn", 23, "box", 23, ("box",), (23,), "#C C turns the box", "turn", "mixed"),
-    _a("flip bread", "flip", 22, "bread", 33, ("bread",), (33,), "#C C flips the bread", "flip", "mixed"),
+    _a("lift cup", "lift", 33, "cup", 13, ("cup",), (13,), "#C C lifts the cup", "lift", "mixed"),
     _a("stir pot with spoon", "stir-with", 10, "pot", 29, ("pot", "spoon"), (29, 1),
        "#C C stirs the pot with a spoon", "stir", "rotation", tool="spoon"),
     _a("mix sauce with spoon", "mix-with", 10, "sauce", 47, ("sauce", "spoon"), (47, 1),

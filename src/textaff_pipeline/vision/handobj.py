@@ -81,3 +81,18 @@ def moving_boxes(det: FrameDetections, hand_threshold: float, object_threshold: 
         out += [o.box for o in det.objects if o.score >= object_threshold and o is not p.obj
                 and boxes_touch(p.hand.box, o.box)]
     return out
+
+
+def held_tool(det: FrameDetections, pair: HandObjectPair, object_threshold: float) -> DetObject | None:
+    """The tool a hand holds while it acts on `pair.obj`: the detected object, other than the
+    target, whose box overlaps the hand box the most (None if no other object touches it)."""
+    best, best_area = None, 0.0
+    hb = pair.hand.box
+    for o in det.objects:
+        if o is pair.obj or o.score < object_threshold:
+            continue
+        ix = max(0.0, min(hb.x2, o.box.x2) - max(hb.x1, o.box.x1))
+        iy = max(0.0, min(hb.y2, o.box.y2) - max(hb.y1, o.box.y1))
+        if ix * iy > best_area:
+            best, best_area = o, ix * iy
+    return best

@@ -1,0 +1,177 @@
+"""Label quality against exact ground truth on synthetic clips (issue 3).
+
+For N synthetic clips (456x256, 30 fps, `textaff synth` local layout with ground-truth
+detections), runs the pipeline's stages in-process under several configurations and prints,
+per configuration, against ground truth:
+  - corner error of F_inter -> F_obs (mean distance of the 4 image corners), median and p90;
+  - distance from the heatmap's centroid to the true contact centroid (median);
+  - ADE in pixels between the fitted curve and the true curve over t in [0, 1] (median);
+  - the share of clips that yield a tuple; time per clip (all stages but classify).
+
+    .venv/bin/python benchmarks/label_quality.py --clips 50 --seed 7
+
+Variants: `ours` (defaults), `no-mask` (hands and moving objects not masked out), and
+`hoi-forecast` (that project's recipe: every frame pair, all features, brute-force 2-NN with a
+0.7 ratio test, RANSAC at 4 px, no refinement; SIFT stands in for SURF, which this OpenCV build
+lacks), plus any `--variant name:key=value,key=value` given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from textaff_pipeline.config import RunConfig, load_config  # noqa: E402
+from textaff_pipeline.runner import clip_seed, process_clip  # noqa: E402
+from textaff_pipeline.sources.base import build_source  # noqa: E402
+from textaff_pipeline.stages import build_stages  # noqa: E402
+from textaff_pipeline.stages.base import StageContext  # noqa: E402
+from textaff_pipeline.synth import read_ground_truth, write_layout  # noqa: E402
+from textaff_pipeline.vision.curve import CurveParams, curve_points  # noqa: E402
+from textaff_pipeline.vision.homography import corner_error  # noqa: E402
+
+VARIANTS: dict[str, dict] = {
+    "ours": {},
+    "no-mask": {"homography.mask_moving": False},
+    "hoi-forecast": {
+        "frames.fps": 30.0,  # every frame pair of the observation span
+        "homography.n_features": 0,  # all features
+        "homography.ratio": 0.7,
+        "homography.method": "ransac",
+        "homography.reproj_px": 4.0,
+        "homography.refine_direct": False,
+        "homography.polish_iters": 0,
+        "homography.sift_contrast": 0.04,
+    },
+}
+
+
+@dataclass
+class ClipScore:
+    clip_id: str
+    ok: bool
+    stage: str | None
+    error: str | None
+    corner_px: float | None
+    centroid_px: float | None
+    ade_px: float | None
+    seconds: float
+
+
+def heatmap_centroid(heat: np.ndarray) -> np.ndarray:  # (H, W) -> (2,) x, y
+    ys, xs = np.mgrid[0:heat.shape[0], 0:heat.shape[1]]
+    w = heat.astype(np.float64)
+    s = w.sum()
+    return np.array([(xs * w).sum() / s, (ys * w).sum() / s])
+
+
+def score_clip(stages, ref, gt: dict, seed: int) -> ClipScore:
+    t0 = time.perf_counter()
+    done, err, state = process_clip(stages, ref, seed)
+    secs = sum(v for k, v in state.timings.items() if k != "classify")
+    del t0
+    corner = None
+    if state.i_inter in state.H_to_obs:
+        corner = corner_error(state.H_to_obs[state.i_inter], np.asarray(gt["H_inter_to_obs"]),
+                              (gt["height"], gt["width"]))
+    if err is not None:
+        return ClipScore(ref.clip_id, False, err.stage, f"{err.error_type}: {err.message}", corner, None, None, secs)
+    assert done is not None and done.heatmap is not None and done.traj_params is not None
+    cen = float(np.linalg.norm(heatmap_centroid(done.heatmap) - np.asarray(gt["contact_centroid_obs"])))
+    t = np.linspace(0.0, 1.0, 31)
+    p = done.traj_params
+    est = curve_points(CurveParams(p["x0"], p["y0"], p["theta"], p["a"], p["psi"], p["b"], p["phi"]), t)
+    tp = gt["trajectory_params"]
+    true = curve_points(CurveParams(tp["x0"], tp["y0"], tp["theta"], tp["a"], tp["psi"], tp["b"], tp["phi"]), t)
+    ade = float(np.linalg.norm(est - true, axis=1).mean())
+    return ClipScore(ref.clip_id, True, None, None, corner, cen, ade, secs)
+
+
+def run_variant(name: str, overrides: dict, root: Path, gts: dict[str, dict]) -> list[ClipScore]:
+    cfg: RunConfig = load_config(None, overrides)
+    stages = build_stages(cfg)
+    ctx = StageContext(config=cfg, run_dir=None, logger=logging.getLogger("label_quality"))
+    src = build_source("local", root, {})
+    src.validate()
+    refs = [r for r in src.clips() if r.clip_id in gts]
+    for st in stages:
+        st.setup(ctx)
+    for st in stages:
+        st.prepare(refs)
+    return [score_clip(stages, r, gts[r.clip_id], clip_seed(cfg.seed, r.clip_id)) for r in refs]
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def summarize(name: str, scores: list[ClipScore]) -> dict:
+    corners = [s.corner_px for s in scores if s.corner_px is not None]
+    cens = [s.centroid_px for s in scores if s.centroid_px is not None]
+    ades = [s.ade_px for s in scores if s.ade_px is not None]
+    fails: dict[str, int] = {}
+    for s in scores:
+        if not s.ok:
+            key = f"{s.stage}:{(s.error or '').split(':')[0]}"
+            fails[key] = fails.get(key, 0) + 1
+    return {
+        "variant": name, "clips": len(scores),
+        "corner_median_px": pct(corners, 50), "corner_p90_px": pct(corners, 90),
+        "centroid_median_px": pct(cens, 50), "ade_median_px": pct(ades, 50),
+        "yield": sum(s.ok for s in scores) / max(1, len(scores)),
+        "s_per_clip": statistics.mean(s.seconds for s in scores) if scores else float("nan"),
+        "failures": fails,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--data", type=Path, default=None, help="existing synthetic local layout to use")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+    ap.add_argument("--variants", default="ours,no-mask,hoi-forecast")
+    ap.add_argument("--variant", action="append", default=[], help="extra: name:key=value,key=value")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+
+    root = args.data or args.out / f"synth-lq-{args.clips}-{args.seed}"
+    if not (root / "ground_truth.jsonl").is_file():
+        t0 = time.perf_counter()
+        write_layout(root, n_clips=args.clips, seed=args.seed, layout="local")
+        print(f"generated {args.clips} synthetic clips in {time.perf_counter() - t0:.1f}s -> {root}")
+    gts = {g["clip_id"]: g for g in read_ground_truth(root)}
+    variants = {k: VARIANTS[k] for k in args.variants.split(",") if k}
+    for spec in args.variant:
+        name, _, kvs = spec.partition(":")
+        variants[name] = {k: json.loads(v) if v[:1] in "0123456789-[{tf" else v
+                          for k, v in (kv.split("=", 1) for kv in kvs.split(",") if kv)}
+    rows = []
+    for name, ov in variants.items():
+        scores = run_variant(name, ov, root, gts)
+        rows.append(summarize(name, scores))
+        (args.out / f"label_quality-{name}.json").write_text(
+            json.dumps([s.__dict__ for s in scores], indent=1))
+    print(f"\nlabel quality on {len(gts)} synthetic clips (456x256, 30 fps), seed {args.seed}")
+    print("| variant | corner median px | corner p90 px | centroid median px | curve ADE median px | yield | s/clip |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['variant']} | {r['corner_median_px']:.3f} | {r['corner_p90_px']:.3f} | "
+              f"{r['centroid_median_px']:.2f} | {r['ade_median_px']:.2f} | {r['yield']:.0%} | {r['s_per_clip']:.3f} |")
+    for r in rows:
+        if r["failures"]:
+            print(f"{r['variant']} failures: {r['failures']}")
+
+
+if __name__ == "__main__":
+    main()
