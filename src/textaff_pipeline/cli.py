@@ -238,6 +238,27 @@ def classify(
         typer.echo(f"{int((~ok).sum())} clips failed; rerun to retry them (answers are cached)", err=True)
 
 
+@app.command()
+def backends() -> None:
+    """List the model backends (detector, segmenter, tracker, detection formats) and whether each
+    can run on this machine, and if not, why."""
+    from .backends.available import backend_report, format_report
+
+    typer.echo(format_report(backend_report()))
+
+
+def _register_command_modules() -> None:
+    import importlib
+
+    from .commands import COMMAND_MODULES
+
+    for mod in COMMAND_MODULES:
+        importlib.import_module(f"{__package__}.commands.{mod}").register(app)
+
+
+_register_command_modules()
+
+
 def main() -> None:  # pragma: no cover
     app()
 
