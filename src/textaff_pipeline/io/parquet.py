@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import SCHEMA_VERSION
-from ..types import ClipState, ErrorRecord
+from ..types import Box, ClipState, ErrorRecord
 from .atomic import atomic_path
 
 _points = pa.list_(pa.list_(pa.float32()))
@@ -41,6 +41,8 @@ TUPLE_SCHEMA = pa.schema(
         ("height", pa.int32()),
         ("heatmap", pa.binary()),
         ("contact_points", _points),
+        ("object_box_obs", pa.list_(pa.float32())),  # F_inter's object box projected into F_obs, x1 y1 x2 y2
+        ("hand_box_obs", pa.list_(pa.float32())),  # the same for the interacting hand's box
         ("trajectory", _points),
         ("trajectory_t", pa.list_(pa.float32())),
         ("traj_x0", pa.float64()),
@@ -120,6 +122,18 @@ def _pts(a: np.ndarray | None) -> list[list[float]]:
     return np.asarray(a, dtype=np.float32).reshape(-1, 2).tolist()
 
 
+def _box_obs(box: Box | None, H: np.ndarray | None) -> list[float] | None:
+    """A box of F_inter mapped into F_obs: the axis-aligned bounds of its projected corners."""
+    if box is None or H is None:
+        return None
+    c = np.array([[box.x1, box.y1], [box.x2, box.y1], [box.x2, box.y2], [box.x1, box.y2]], dtype=np.float64)
+    ch = np.hstack([c, np.ones((4, 1))]) @ np.asarray(H, dtype=np.float64).T  # (4, 3)
+    p = ch[:, :2] / ch[:, 2:3]
+    if not np.isfinite(p).all():
+        return None
+    return [float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())]
+
+
 def row_from_state(state: ClipState) -> dict[str, Any]:
     """Turn a finished ClipState into one schema-v1 row. Every label field must be filled."""
     ref = state.ref
@@ -147,6 +161,8 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
         "height": int(h),
         "heatmap": encode_heatmap(state.heatmap),
         "contact_points": _pts(state.contact_points),
+        "object_box_obs": _box_obs(state.object_box, state.H_to_obs.get(state.i_inter)),
+        "hand_box_obs": _box_obs(state.hand_box, state.H_to_obs.get(state.i_inter)),
         "trajectory": _pts(state.trajectory),
         "trajectory_t": np.asarray(state.trajectory_t, dtype=np.float32).tolist(),
         "traj_x0": p["x0"],
