@@ -78,8 +78,9 @@ def _source_refs(spec: BuildSpec) -> list:
 
 
 def _freeze_manifest(layout: RunLayout, cfg: RunConfig, refs: list) -> None:
-    size = max(1, int(cfg.shard_size))
-    shard_ids = [i // size for i in range(len(refs))]
+    from .executors.packing import pack_shards
+
+    shard_ids = pack_shards(refs, cfg, cfg.shard_max_cost)
     # clips.parquet first: the manifest's presence means both are complete.
     write_table(refs_table(refs), layout.clips)
     write_table(pa.table({"shard_id": pa.array(shard_ids, pa.int32()),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 from typing import Any, Optional
 
@@ -43,6 +44,29 @@ def _setup_logging(verbose: bool) -> None:
     root.setLevel(logging.INFO)
 
 
+def _executor(kind: Optional[str], config: Optional[Path], sets: list[str], retries: Optional[int],
+              workers: Optional[int]) -> tuple[Any, Any]:
+    """The executor a launch uses; its settings never enter the run's config (same rows)."""
+    from .executors.base import ExecutorConfigError, create_executor, load_executor_config
+
+    ov = _parse_sets(sets)
+    for key, value in (("kind", kind), ("retries", retries), ("local.workers", workers)):
+        if value is not None:
+            ov[key] = value
+    try:
+        ecfg = load_executor_config(config, ov)
+        return create_executor(ecfg), ecfg
+    except (ExecutorConfigError, RuntimeError) as e:
+        _fail(str(e))
+        raise  # unreachable
+
+
+def _run_units(ex: Any, ecfg: Any, run_dir: Path, units: list, on_clip: Any) -> tuple[list, dict]:
+    from .executors.base import run_with_retries
+
+    return run_with_retries(ex, run_dir, units, on_clip=on_clip, retries=ecfg.retries)
+
+
 @app.command()
 def build(
     root: Path = typer.Argument(..., help="Dataset root (layout depends on --source)."),
@@ -50,7 +74,15 @@ def build(
     out: Path = typer.Option(Path("runs/default"), "--out", "-o", help="Run folder to create or resume."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML preset, e.g. configs/default.yaml."),
     set_: list[str] = typer.Option([], "--set", help="Config override key=value (dotted), repeatable."),
-    workers: int = typer.Option(1, "--workers", "-w", help="Worker processes."),
+    workers: Optional[int] = typer.Option(None, "--workers", "-w", help="Worker processes (local executor; default 1)."),
+    executor: Optional[str] = typer.Option(None, "--executor", "-e", help="local | slurm | ray (default local)."),
+    executor_config: Optional[Path] = typer.Option(None, "--executor-config", help="YAML with kind, retries and "
+                                                   "local/slurm/ray sections (see README)."),
+    exec_set: list[str] = typer.Option([], "--exec-set", help="Executor override key=value, e.g. "
+                                       "slurm.partition=gpu; repeatable. Never part of the run's config."),
+    retries: Optional[int] = typer.Option(None, "--retries", help="Extra rounds over units that did not finish."),
+    debug: str = typer.Option("failed", "--debug", help="Per-clip debug folders: none | failed | all | sample:N "
+                              "(failed clips always get theirs unless none)."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N clips of the source."),
     shard_size: Optional[int] = typer.Option(None, "--shard-size", help="Clips per shard."),
     split: Optional[str] = typer.Option(None, "--split", help="epic: train | validation | all."),
@@ -63,10 +95,16 @@ def build(
 
     from .build import BuildSpec, RunMismatch, open_run
     from .config import ConfigError, load_config
-    from .executors.local import run_local
+    from .io.debug import DebugPolicy
+    from .runner import write_debug_policy
     from .sources.base import SourceError
     from .state import pending_units, run_status
 
+    try:
+        policy = DebugPolicy.parse(debug)
+    except ValueError as e:
+        _fail(str(e))
+    ex, ecfg = _executor(executor, executor_config, exec_set, retries, workers)
     overrides = _parse_sets(set_)
     if shard_size is not None:
         overrides["shard_size"] = shard_size
@@ -84,14 +122,14 @@ def build(
         layout, chash, created = open_run(out, cfg, spec)
     except (RunMismatch, SourceError, KeyError, FileNotFoundError) as e:
         _fail(str(e).strip("'\""))
+    write_debug_policy(layout, policy)
     pending = pending_units(layout, chash)
     st = run_status(layout, chash)
     todo = st.clips_total - st.clips_ok - st.clips_failed
     typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
                f"{len(pending)} unit(s) pending")
     with tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
-        results, problems = run_local(layout.root, pending, workers=workers,
-                                      on_clip=lambda cid, ok: bar.update(1))
+        results, problems = _run_units(ex, ecfg, layout.root, pending, lambda cid, ok: bar.update(1))
     st = run_status(layout, chash)
     typer.echo(f"done: {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
                f"({st.shards_done}/{st.shards_total} shards)")
@@ -105,6 +143,7 @@ def build(
 def status(run: Path = typer.Argument(..., help="Run folder."),
            as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
     """Shards done/pending/failed and clips ok/failed by stage, read from the run folder alone."""
+    from .executors.base import pid_alive, read_progress
     from .io.layout import RunLayout
     from .runner import load_run_config
     from .state import run_status
@@ -123,6 +162,9 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
                   "pending": st.clips_pending},
         "failed_by_stage": st.failed_by_stage, "failed_by_type": st.failed_by_type,
+        "running": [{"unit": p.unit, "executor": p.executor, "host": p.host, "pid": p.pid, "job_id": p.job_id,
+                     "clips_done": p.clips_done, "seconds_since_update": round(time.time() - p.updated_at),
+                     "alive": pid_alive(p)} for p in read_progress(run)],
     }
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
@@ -137,20 +179,28 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         typer.echo(f"  failed in {k}: {v}")
     for k, v in sorted(st.failed_by_type.items()):
         typer.echo(f"  error type {k}: {v}")
+    for r in doc["running"]:
+        job = f" ({r['executor']} job {r['job_id']})" if r["job_id"] else f" ({r['executor']})"
+        gone = " - worker gone, unit pending" if r["alive"] is False else ""
+        typer.echo(f"running: {r['unit']} on {r['host']}{job}: {r['clips_done']} clip(s), "
+                   f"updated {r['seconds_since_update']} s ago{gone}")
 
 
 @app.command("retry-failed")
 def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
-                 workers: int = typer.Option(1, "--workers", "-w"),
+                 workers: Optional[int] = typer.Option(None, "--workers", "-w"),
+                 executor: Optional[str] = typer.Option(None, "--executor", "-e", help="local | slurm | ray"),
+                 executor_config: Optional[Path] = typer.Option(None, "--executor-config"),
+                 exec_set: list[str] = typer.Option([], "--exec-set"),
                  verbose: bool = typer.Option(False, "--verbose", "-v")) -> None:
     """Re-run only the clips that failed in their latest attempt, as a new pass (finished files
     are never edited)."""
     _setup_logging(verbose)
-    from .executors.local import run_local
     from .io.layout import RunLayout
     from .runner import load_run_config
     from .state import plan_retry, run_status
 
+    ex, ecfg = _executor(executor, executor_config, exec_set, None, workers)
     layout = RunLayout(run)
     if not layout.config.is_file():
         _fail(f"{run} is not a run folder (no config.yaml)")
@@ -159,7 +209,7 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
     if not units:
         typer.echo("no failed clips to retry")
         return
-    results, problems = run_local(layout.root, units, workers=workers)
+    results, problems = _run_units(ex, ecfg, layout.root, units, None)
     st = run_status(layout, chash)
     typer.echo(f"retried {sum(r.rows + r.errors for r in results)} clips in {len(results)} unit(s): "
                f"now {st.clips_ok} ok, {st.clips_failed} failed")

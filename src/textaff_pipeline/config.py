@@ -112,6 +112,7 @@ class TrackConfig:
     fb_threshold_px: float = 1.0  # forward-backward consistency
     min_points: int = 6
     checkpoint: str | None = None  # CoTracker checkpoint path (a local file)
+    static_px: float = 2.0  # tracks that move less than this in F_obs are background, not object
     device: str = "cpu"
     window_len: int = 60  # CoTracker model window
     chunk_len: int = 60  # frames per CoTracker call (bounds memory)
@@ -139,6 +140,7 @@ class FitConfig:
 class RunConfig:
     seed: int = 0
     shard_size: int = 16
+    shard_max_cost: int | None = None  # also cap a shard's sampled frames (executors/packing.py)
     max_error_rate: float = 1.0  # a shard whose failed share is above this gets no done marker
     frames: FramesConfig = field(default_factory=FramesConfig)
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)

@@ -30,7 +30,8 @@ from .io.layout import RunLayout
 from .io.parquet import errors_table, row_from_state, tuples_table, write_table
 from .stages import build_stages
 from .stages.base import Stage, StageContext
-from .state import Unit, read_manifest, unit_clip_ids
+from .io.debug import DebugPolicy, write_clip_debug
+from .state import Unit, is_done, read_done, read_manifest, unit_clip_ids
 from .types import ClipError, ClipRef, ClipState, ErrorRecord
 
 log = logging.getLogger(__name__)
@@ -91,6 +92,26 @@ def load_refs(layout: RunLayout, clip_ids: Sequence[str]) -> list[ClipRef]:
 def load_run_config(layout: RunLayout) -> tuple[RunConfig, str]:
     doc = yaml.safe_load(layout.config.read_text())
     return config_from_dict(doc["config"]), doc["config_hash"]
+
+
+DEBUG_POLICY_FILE = "debug_policy.json"
+
+
+def read_debug_policy(layout: RunLayout) -> DebugPolicy:
+    """The debug policy of the current launch (`build --debug`), kept in the run folder so that
+    workers on any executor see it; it is not part of the config (it changes no row). Default:
+    failed clips get their debug folders."""
+    p = layout.root / DEBUG_POLICY_FILE
+    if not p.is_file():
+        return DebugPolicy("failed")
+    import json
+
+    d = json.loads(p.read_text())
+    return DebugPolicy(d.get("mode", "failed"), int(d.get("n", 0)))
+
+
+def write_debug_policy(layout: RunLayout, policy: DebugPolicy) -> None:
+    write_json(layout.root / DEBUG_POLICY_FILE, {"mode": policy.mode, "n": policy.n})
 
 
 # ---- locking -------------------------------------------------------------------------------
@@ -160,6 +181,9 @@ def run_unit(run_dir: str | Path, unit_name: str,
     cfg, config_hash = load_run_config(layout)
     t_start = time.perf_counter()
     with unit_lock(layout, unit.name), unit_log(layout, unit.name):
+        if is_done(layout, unit, config_hash):  # finished by another launch meanwhile
+            d = read_done(layout, unit.name) or {}
+            return UnitResult(unit.name, int(d.get("rows", 0)), int(d.get("errors", 0)), 0.0)
         for d in (layout.shards_dir, layout.errors_dir, layout.stats_dir, layout.done_dir):
             clean_stale_temps(d)
         clip_ids = unit_clip_ids(layout, unit, read_manifest(layout))
@@ -176,6 +200,8 @@ def run_unit(run_dir: str | Path, unit_name: str,
             log.error("unit %s: setup failed: %s", unit.name, e)
             raise UnitFailed(f"unit {unit.name}: setup failed: {type(e).__name__}: {e}") from e
 
+        policy = read_debug_policy(layout)
+        sampled = policy.sample([c for ids in read_manifest(layout).values() for c in ids], cfg.seed)
         rows, errors = [], []
         stage_time: dict[str, float] = {}
         stage_fail: dict[str, int] = {}
@@ -193,6 +219,11 @@ def run_unit(run_dir: str | Path, unit_name: str,
                 errors.append(err)
                 stage_fail[err.stage] = stage_fail.get(err.stage, 0) + 1
                 log.info("clip %s failed in %s: %s: %s", ref.clip_id, err.stage, err.error_type, err.message)
+            if policy.wants(ref.clip_id, err is not None, sampled):
+                try:
+                    write_clip_debug(layout.root, state, err, cfg=cfg)
+                except Exception as e:  # debug outputs never fail a clip
+                    log.warning("clip %s: debug outputs failed: %s", ref.clip_id, e)
             if on_clip is not None:
                 on_clip(ref.clip_id, err is None)
 

@@ -131,13 +131,15 @@ class ClipState:
     tool_box: Box | None = None  # tool interactions: the held tool in F_inter, when detected
     # homography: H_to_obs[k] maps pixels of frames[k] into F_obs, for every k used
     H_to_obs: dict[int, np.ndarray] = field(default_factory=dict)  # k -> (3, 3)
+    hom_links: list[Any] = field(default_factory=list)  # vision.homography.LinkResult of every link tried
     # contact
+    hand_mask: np.ndarray | None = None  # (H, W) bool, the segmented hand (or tool) in F_inter
     contact_mask: np.ndarray | None = None  # (H, W) bool, in F_inter
     contact_points_inter: np.ndarray | None = None  # (N, 2) in F_inter
     contact_points: np.ndarray | None = None  # (N, 2) in F_obs
     heatmap: np.ndarray | None = None  # (H, W) float32 in [0, 1], in F_obs
     # track
-    track_inter: np.ndarray | None = None  # (T, 2) contact point in each tracking frame's own pixels
+    track_inter: np.ndarray | None = None  # (T, N, 2) tracked object points in each window frame's own pixels
     trajectory: np.ndarray | None = None  # (T, 2) projected into F_obs
     trajectory_t: np.ndarray | None = None  # (T,) in [0, 1]
     # fit

@@ -52,10 +52,11 @@ class Detector(Protocol):
 @runtime_checkable
 class Segmenter(Protocol):
     def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
-                hand_box: Box | None = None) -> np.ndarray:
+                hand_box: Box | None = None, object_box: Box | None = None) -> np.ndarray:
         """rgb: (H, W, 3) uint8; text: what to segment ("hand" or a tool's name); hint_box: where
         the target is expected (the hand's box; for a tool, its detected box or the hand's),
-        pixels; hand_box: the interacting hand's box (tool prompts). -> (H, W) bool"""
+        pixels; hand_box: the interacting hand's box (tool prompts); object_box: the target's
+        box. -> (H, W) bool"""
         ...
 
 

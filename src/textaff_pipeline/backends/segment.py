@@ -68,18 +68,32 @@ class OfflineSegmenter:
         return None
 
     def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
-                hand_box: Box | None = None) -> np.ndarray:
+                hand_box: Box | None = None, object_box: Box | None = None) -> np.ndarray:
         """rgb (H, W, 3) uint8; hint_box: the hand's box, or for tools the tool's or hand's box
-        (required); hand_box: the interacting hand's box, for tool prompts. -> (H, W) bool"""
+        (required); hand_box: the interacting hand's box, for tool prompts; object_box: the
+        target's box — the mask is then refined by the clip's own colours
+        (vision.contact.refine_by_colour): for hands, skin pixels must match the hand's colours
+        learned in the hand box outside the object box; for tools, pixels inside the object box
+        must look more like the tool box outside it than like the object.
+        -> (H, W) bool"""
         if hint_box is None:
             raise ValueError("offline segmentation needs the hand box (hint_box)")
-        from ..vision.contact import skin_mask
+        from ..vision.contact import refine_by_colour, skin_mask
 
         skin = skin_mask(rgb)  # (H, W) bool
         if is_hand_prompt(text):
-            return skin & box_region(skin.shape, hint_box)
+            hand = skin & box_region(skin.shape, hint_box)
+            if object_box is None:
+                return hand
+            obj = box_region(skin.shape, object_box)
+            return refine_by_colour(rgb, hand, hand & ~obj, obj & ~box_region(skin.shape, hint_box))
         hand_skin = skin if hand_box is None else skin & box_region(skin.shape, hand_box)
-        return box_region(skin.shape, grow_box(hint_box, self.tool_grow)) & ~hand_skin
+        tool = box_region(skin.shape, grow_box(hint_box, self.tool_grow)) & ~hand_skin
+        if object_box is None:
+            return tool
+        # inside the object box, keep the pixels that look like the tool's part outside it
+        obj = box_region(skin.shape, object_box)
+        return (tool & ~obj) | refine_by_colour(rgb, tool & obj, tool & ~obj, obj & ~tool, max_d2=None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,7 +246,8 @@ class LangSAMSegmenter:
         return m, _to_numpy(out.get("scores", np.zeros(len(m)))).reshape(-1).astype(np.float64)
 
     def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
-                hand_box: Box | None = None) -> np.ndarray:
-        """rgb (H, W, 3) uint8 -> (H, W) bool mask of `text` (see choose_mask); hand_box unused."""
+                hand_box: Box | None = None, object_box: Box | None = None) -> np.ndarray:
+        """rgb (H, W, 3) uint8 -> (H, W) bool mask of `text` (see choose_mask); hand_box and
+        object_box are not used (the text and the hint decide)."""
         masks, scores = self.masks(rgb, text)
         return choose_mask(masks, scores, hint_box)

@@ -1,5 +1,7 @@
-"""The local executor: pending units over a process pool (or in-process for one worker).
-It never decides what is pending — the caller passes the units the run folder lists."""
+"""The local executor: pending units over a process pool (or in-process for one worker), each
+through `base.run_shard`. It never decides what is pending — the caller passes the units the run
+folder lists. A worker that dies (killed, out of memory) breaks the pool: its unit and the ones
+not started yet come back as problems and stay pending for the next launch."""
 
 from __future__ import annotations
 
@@ -7,46 +9,33 @@ import logging
 import multiprocessing as mp
 import queue
 import threading
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
-from ..runner import UnitBusy, UnitFailed, UnitResult, run_unit
+from ..runner import UnitResult
 from ..state import Unit
+from .base import DIED, ExecutorConfig, Problems, ShardOutcome, Tick, collect, register_executor, run_shard
 
 log = logging.getLogger(__name__)
 
-Tick = Callable[[str, bool], None]
 
-
-def _worker(run_dir: str, unit: str, q) -> tuple[str, UnitResult | None, str | None]:
+def _worker(run_dir: str, unit: str, q) -> ShardOutcome:
     def tick(clip_id: str, ok: bool) -> None:
         q.put((clip_id, ok))
 
-    try:
-        return unit, run_unit(run_dir, unit, on_clip=tick), None
-    except UnitBusy:
-        return unit, None, "busy"
-    except UnitFailed as e:
-        return unit, None, str(e)
+    return run_shard(run_dir, unit, on_clip=tick, executor="local")
 
 
 def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
-              on_clip: Tick | None = None) -> tuple[list[UnitResult], dict[str, str]]:
+              on_clip: Tick | None = None) -> tuple[list[UnitResult], Problems]:
     """Run `units`; returns (finished results, {unit: reason} for those that did not finish)."""
-    results: list[UnitResult] = []
-    problems: dict[str, str] = {}
     run_dir = str(run_dir)
     if workers <= 1:
-        for u in units:
-            try:
-                results.append(run_unit(run_dir, u.name, on_clip=on_clip))
-            except UnitBusy:
-                problems[u.name] = "busy"
-            except UnitFailed as e:
-                problems[u.name] = str(e)
-        return results, problems
+        return collect([run_shard(run_dir, u.name, on_clip=on_clip, executor="local") for u in units])
 
+    outcomes: list[ShardOutcome] = []
     ctx = mp.get_context("spawn")  # no fork of a process holding OpenCV / torch thread pools
     with ctx.Manager() as manager:
         q = manager.Queue()
@@ -65,14 +54,29 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
         t.start()
         try:
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futs = [pool.submit(_worker, run_dir, u.name, q) for u in units]
+                futs: dict[Future, str] = {pool.submit(_worker, run_dir, u.name, q): u.name for u in units}
                 for f in as_completed(futs):
-                    unit, res, why = f.result()
-                    if res is not None:
-                        results.append(res)
-                    else:
-                        problems[unit] = why or "unknown"
+                    try:
+                        outcomes.append(f.result())
+                    except BrokenProcessPool as e:
+                        outcomes.append(ShardOutcome(futs[f], DIED, message=f"died: a pool worker ended abruptly ({e})"))
         finally:
             stop.set()
             t.join()
-    return results, problems
+    return collect(outcomes)
+
+
+class LocalExecutor:
+    name = "local"
+
+    def __init__(self, workers: int = 1):
+        self.workers = workers
+
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
+            ) -> tuple[list[UnitResult], Problems]:
+        return run_local(run_dir, units, workers=self.workers, on_clip=on_clip)
+
+
+@register_executor("local")
+def _make(cfg: ExecutorConfig) -> LocalExecutor:
+    return LocalExecutor(workers=cfg.local.workers)

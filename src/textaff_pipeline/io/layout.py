@@ -55,6 +55,14 @@ class RunLayout:
     def locks_dir(self) -> Path:
         return self.root / "locks"
 
+    @property
+    def progress_dir(self) -> Path:
+        """progress/<unit>.json: who is working on a unit right now (executors/base.py)."""
+        return self.root / "progress"
+
+    def progress(self, unit: str) -> Path:
+        return self.progress_dir / f"{unit}.json"
+
     def unit(self, shard_id: int, attempt: int = 0) -> str:
         """File stem of one unit of work: the shard, or a retry pass of it (`00042.r1`)."""
         return f"{shard_id:05d}" if attempt == 0 else f"{shard_id:05d}.r{attempt}"

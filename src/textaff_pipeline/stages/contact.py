@@ -44,7 +44,9 @@ class ContactStage:
             hint = state.tool_box or grow_box(state.hand_box, cfg.tool_grow)
         else:
             prompt, hint = "hand", state.hand_box
-        region_src = self.segmenter.segment(rgb, prompt, hint, hand_box=state.hand_box)  # (H, W) bool
+        region_src = self.segmenter.segment(rgb, prompt, hint, hand_box=state.hand_box,
+                                            object_box=state.object_box)  # (H, W) bool
+        state.hand_mask = region_src
         region = contact_region(region_src, state.object_box, cfg.box_pad_px)  # (H, W) bool
         n = int(region.sum())
         state.quality["contact_pixels"] = n

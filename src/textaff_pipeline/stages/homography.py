@@ -34,6 +34,7 @@ class HomographyStage:
             boxes = moving_boxes(det, self.det_cfg.hand_threshold, self.det_cfg.object_threshold)
             masks.append(boxes_mask((h, w), boxes, cfg.mask_pad) if (cfg.mask_moving and boxes) else None)
         chain = build_chain(grays, masks, state.i_obs, state.i_inter, state.i_end, cfg)
+        state.hom_links = list(chain.links)
         # figures of the links that carry F_inter -> F_obs (the obs-span chain and its refinement)
         obs_links = [ln for ln in chain.links if ln.kind in ("chain", "refine") and ln.ok]
         state.quality["hom_inliers"] = [int(ln.n_inliers) for ln in obs_links]

@@ -44,20 +44,29 @@ class TrackStage:
         if len(pts0) < cfg.min_points:
             raise ClipError("track_failed", f"only {len(pts0)} trackable points on the object")
         tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0)  # (T, N, 2), (T, N)
-        anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,)
-        cp, valid = contact_point_motion(tracks, visible, anchor)  # (T, 2), (T,)
-        out, ts = [], []
-        for j in range(len(grays)):
-            k = ti + j
-            if not valid[j] or k not in state.H_to_obs:
-                continue
-            out.append(project_points(state.H_to_obs[k], cp[j:j + 1])[0])
-            ts.append((state.frame_times[k] - state.ref.t_inter) / self.window)
+        state.track_inter = tracks
+        # Work in F_obs, where the background stands still and the object moves rigidly in the
+        # plane (a similarity explains it exactly). Tracks that stay put there are background the
+        # object box also covers; they are left out when enough tracks move.
+        T = len(grays)
+        tr_obs = np.full(tracks.shape, np.nan)  # (T, N, 2) pixels of F_obs
+        for j in range(T):
+            if ti + j in state.H_to_obs:
+                tr_obs[j] = project_points(state.H_to_obs[ti + j], tracks[j])
+        vis_obs = visible & np.isfinite(tr_obs).all(axis=2)  # (T, N)
+        disp = np.where(vis_obs, np.linalg.norm(tr_obs - tr_obs[:1], axis=2), 0.0)  # (T, N)
+        moving = np.nan_to_num(disp).max(axis=0) > cfg.static_px  # (N,)
+        keep = moving if int(moving.sum()) >= cfg.min_points else np.ones_like(moving)
+        anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,) in F_inter
+        anchor_obs = project_points(state.H_to_obs[ti], anchor[None])[0]  # (2,) in F_obs
+        cp, valid = contact_point_motion(tr_obs[:, keep], vis_obs[:, keep], anchor_obs)  # (T, 2), (T,)
+        out = cp[valid]
+        ts = [(state.frame_times[ti + j] - state.ref.t_inter) / self.window for j in range(T) if valid[j]]
+        state.quality["track_moving"] = int(moving.sum())
         state.quality["track_points"] = int(len(pts0))
         state.quality["track_valid"] = float(len(out) / max(1, len(grays)))
         if len(out) < max(3, cfg.min_points // 2):
             raise ClipError("track_failed", f"contact point recovered in {len(out)}/{len(grays)} frames")
-        state.track_inter = cp
         state.trajectory = np.asarray(out, dtype=np.float64)  # (T', 2) pixels of F_obs
         state.trajectory_t = np.clip(np.asarray(ts, dtype=np.float64), 0.0, 1.0)  # (T',)
         return state

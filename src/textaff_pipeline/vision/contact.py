@@ -198,3 +198,40 @@ def _sample(gm: GaussianMixture, n: int, rng: np.random.Generator) -> np.ndarray
     chol = np.linalg.cholesky(gm.covariances_)  # (K, 2, 2)
     z = rng.standard_normal((n, 2))
     return gm.means_[comp] + np.einsum("nij,nj->ni", chol[comp], z)
+
+
+def refine_by_colour(rgb: np.ndarray, candidates: np.ndarray, hand_ref: np.ndarray,
+                     other_ref: np.ndarray | None = None, max_d2: float | None = 16.3,
+                     min_ref: int = 30) -> np.ndarray:
+    """Refine candidate pixels of the hand (or tool) with the clip's own colours.
+
+    A Gaussian in CIE Lab is fitted to `hand_ref` pixels (e.g. the skin pixels of the hand box
+    outside the object box: the hand alone); a candidate is kept when its squared Mahalanobis
+    distance to it is below `max_d2` (16.3 = the 99.9% point of chi-square with 3 degrees of
+    freedom; None = no such test) and, when `other_ref` (the object's own pixels) gives a second
+    Gaussian, when it is nearer the first. This removes object texture that passes the generic
+    skin rule, or the object pixels of a tool's box.
+    rgb (H, W, 3) uint8; candidates, hand_ref, other_ref (H, W) bool -> (H, W) bool. With fewer
+    than `min_ref` reference pixels the candidates are returned unchanged."""
+    cand = np.asarray(candidates, dtype=bool)
+    if int(hand_ref.sum()) < min_ref or not cand.any():
+        return cand
+    lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB).astype(np.float64)  # (H, W, 3)
+
+    def model(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = lab[mask]  # (M, 3)
+        mu = x.mean(axis=0)
+        cov = np.cov(x, rowvar=False) + 4.0 * np.eye(3)  # 2 Lab units of floor per channel
+        return mu, np.linalg.inv(cov)
+
+    def d2(mu: np.ndarray, icov: np.ndarray) -> np.ndarray:
+        z = lab[cand] - mu  # (K, 3)
+        return np.einsum("ki,ij,kj->k", z, icov, z)
+
+    dh = d2(*model(hand_ref))
+    keep = dh < max_d2 if max_d2 is not None else np.ones(dh.shape, dtype=bool)
+    if other_ref is not None and int(other_ref.sum()) >= min_ref:
+        keep &= dh < d2(*model(other_ref))
+    out = np.zeros_like(cand)
+    out[cand] = keep
+    return out

@@ -1,0 +1,106 @@
+"""`textaff launch`: run the pending units of an existing run folder with any executor (local,
+slurm, ray) — flags -> calls. `textaff build --executor ...` creates the folder and does the same."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+import yaml
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _parse_sets(sets: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for s in sets:
+        if "=" not in s:
+            _fail(f"--exec-set expects key=value, got {s!r}")
+        k, v = s.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def launch(
+        run: Path = typer.Argument(..., help="Run folder made by `textaff build`."),
+        executor: Optional[str] = typer.Option(None, "--executor", "-e", help="local | slurm | ray "
+                                               "(default: the executor config's kind, else local)."),
+        executor_config: Optional[Path] = typer.Option(None, "--executor-config", help="YAML with kind, "
+                                                       "retries, local/slurm/ray sections."),
+        exec_set: list[str] = typer.Option([], "--exec-set", help="Executor override key=value (dotted, e.g. "
+                                           "slurm.partition=gpu), repeatable."),
+        retries: Optional[int] = typer.Option(None, "--retries", help="Extra rounds over units that did not finish."),
+        retry_failed: bool = typer.Option(False, "--retry-failed", help="Run a retry pass of the failed clips "
+                                          "instead of the pending shards."),
+        dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be submitted; run nothing."),
+        as_json: bool = typer.Option(False, "--json", help="Machine-readable summary."),
+        verbose: bool = typer.Option(False, "--verbose", "-v"),
+    ) -> None:
+        """Run the units the run folder lists as pending (or a retry pass) with an executor.
+        Executor settings never enter the run's config: any executor writes the same rows."""
+        handler = logging.StreamHandler()
+        handler.setLevel(logging.INFO if verbose else logging.WARNING)
+        logging.getLogger().addHandler(handler)
+        logging.getLogger().setLevel(logging.INFO)
+        from ..executors.base import ExecutorConfigError, create_executor, load_executor_config, run_with_retries
+        from ..io.layout import RunLayout
+        from ..runner import load_run_config
+        from ..state import pending_units, plan_retry, run_status
+
+        layout = RunLayout(run)
+        if not layout.manifest.is_file():
+            _fail(f"{run} is not a run folder (no manifest.parquet); create it with `textaff build`")
+        overrides = _parse_sets(exec_set)
+        if executor is not None:
+            overrides["kind"] = executor
+        if retries is not None:
+            overrides["retries"] = retries
+        try:
+            ecfg = load_executor_config(executor_config, overrides)
+            ex = create_executor(ecfg)
+        except (ExecutorConfigError, RuntimeError) as e:
+            _fail(str(e))
+        _, chash = load_run_config(layout)
+        if retry_failed and not dry_run:
+            units = plan_retry(layout, chash)
+        else:
+            units = [u for u in pending_units(layout, chash) if (u.attempt > 0) == retry_failed]
+        if dry_run:
+            plan = getattr(ex, "plan", None)
+            typer.echo(f"{len(units)} unit(s) pending; executor {ecfg.kind}")
+            if plan is not None and units:
+                from ..executors.slurm import describe_plan
+
+                typer.echo(describe_plan(plan(layout.root, units)))
+            return
+        if not units:
+            typer.echo("nothing pending")
+            return
+        from tqdm import tqdm
+
+        st = run_status(layout, chash)
+        with tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
+            results, problems = run_with_retries(ex, layout.root, units, on_clip=lambda cid, ok: bar.update(1),
+                                                 retries=ecfg.retries)
+        st = run_status(layout, chash)
+        doc = {"executor": ecfg.kind, "units_run": len(units), "units_done": len(results), "problems": problems,
+               "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
+                         "pending": st.clips_pending}}
+        if as_json:
+            typer.echo(json.dumps(doc, indent=2))
+        else:
+            typer.echo(f"{ecfg.kind}: {len(results)}/{len(units)} unit(s) finished; now {st.clips_ok} ok, "
+                       f"{st.clips_failed} failed, {st.clips_pending} pending of {st.clips_total}")
+            for unit, why in sorted(problems.items()):
+                typer.echo(f"unit {unit} did not finish: {why}", err=True)
+        if problems:
+            raise typer.Exit(1)

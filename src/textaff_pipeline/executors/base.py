@@ -1,0 +1,500 @@
+"""The executor contract: every executor (local pool, Slurm through submitit, Ray) runs the units
+it is handed through the same per-task function, `run_shard`, and reports what happened as values.
+
+An executor never decides what is pending; its caller lists the units from the run folder
+(`state.pending_units` / `state.plan_retry`). `run_with_retries` re-asks the run folder after
+each round which of the handed units are still not done, and re-runs those (not the ones another
+launch is holding) up to `retries` more times.
+
+Also here: the executor settings (kept out of RunConfig, so they never enter the run's config
+hash: the same rows whichever executor writes them), the registry of executors by name, the
+resources each stage declares (GPU or not, derived from the configured backends) and the
+CPU / GPU passes a chain splits into.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import importlib
+import inspect
+import json
+import logging
+import os
+import socket
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Protocol, Sequence, runtime_checkable
+from urllib.parse import urlparse
+
+import pyarrow.parquet as pq
+import yaml
+
+from ..config import RunConfig
+from ..io.atomic import write_json
+from ..io.layout import RunLayout
+from ..runner import UnitBusy, UnitFailed, UnitResult, load_run_config, run_unit
+from ..state import Unit, is_done
+
+log = logging.getLogger(__name__)
+
+Tick = Callable[[str, bool], None]  # (clip_id, ok) after each clip
+Problems = dict[str, str]  # unit name -> why it did not finish in this launch
+
+
+# ---- outcome of one unit, as a value ---------------------------------------------------------
+
+DONE = "done"  # this call ran the unit to its done marker
+ALREADY_DONE = "already_done"  # the run folder says it was done before this call
+BUSY = "busy"  # another process holds it
+FAILED = "failed"  # it ran and could not finish (setup failed, too many clip errors, a crash)
+DIED = "died"  # the worker running it vanished (killed, out of memory, node lost): set by drivers
+
+
+@dataclass(frozen=True)
+class ShardOutcome:
+    unit: str
+    status: str  # DONE | ALREADY_DONE | BUSY | FAILED | DIED
+    result: UnitResult | None = None
+    message: str = ""
+
+
+def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
+              executor: str = "local") -> ShardOutcome:
+    """The per-task function every executor calls, in whatever process it runs units in.
+
+    It claims the unit (a non-blocking flock beside the runner's own), re-reads the run folder
+    under that claim — a unit done meanwhile is not run again — then calls `runner.run_unit`.
+    While it holds the unit it keeps `progress/<unit>.json` up to date (host, pid, executor,
+    clips finished), which `read_progress` shows; the file is removed when the call returns.
+    Only UnitBusy / UnitFailed / Exception become values: SystemExit (submitit's requeue on
+    preemption) and KeyboardInterrupt pass through, and the kernel drops the locks."""
+    layout = RunLayout(Path(run_dir))
+    unit = Unit.parse(unit_name)
+    try:
+        with _claim(layout, unit.name):
+            _, config_hash = load_run_config(layout)
+            if is_done(layout, unit, config_hash):
+                return ShardOutcome(unit.name, ALREADY_DONE)
+            progress = _ProgressWriter(layout, unit.name, executor)
+            progress.write()
+
+            def tick(clip_id: str, ok: bool) -> None:
+                progress.clip(ok)
+                if on_clip is not None:
+                    on_clip(clip_id, ok)
+
+            try:
+                res = run_unit(layout.root, unit.name, on_clip=tick)
+            finally:
+                progress.remove()
+            return ShardOutcome(unit.name, DONE, res)
+    except UnitBusy:
+        return ShardOutcome(unit.name, BUSY, message="busy: another process holds this unit")
+    except UnitFailed as e:
+        return ShardOutcome(unit.name, FAILED, message=str(e))
+    except Exception as e:  # an I/O error or a bug outside the clip loop: this unit only
+        log.error("unit %s: %s\n%s", unit.name, e, traceback.format_exc())
+        return ShardOutcome(unit.name, FAILED, message=f"{type(e).__name__}: {e}")
+
+
+@contextmanager
+def _claim(layout: RunLayout, unit: str) -> Iterator[None]:
+    """Exclusive, non-blocking; makes check-done-then-run atomic among run_shard callers.
+    Released by the kernel if the process dies."""
+    layout.locks_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(layout.locks_dir / f"{unit}.claim", os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as e:
+            raise UnitBusy(unit) from e
+        yield
+    finally:
+        os.close(fd)
+
+
+# ---- progress of running units, in the run folder -----------------------------------------------
+
+def progress_dir(layout: RunLayout) -> Path:
+    return layout.progress_dir
+
+
+@dataclass(frozen=True)
+class UnitProgress:
+    unit: str
+    executor: str
+    host: str
+    pid: int
+    job_id: str | None  # the scheduler's id when there is one (SLURM_JOB_ID / array task)
+    started_at: float
+    updated_at: float
+    clips_done: int
+    clips_failed: int
+
+
+class _ProgressWriter:
+    def __init__(self, layout: RunLayout, unit: str, executor: str):
+        self.path = progress_dir(layout) / f"{unit}.json"
+        self.doc = {"unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
+                    "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
+                    "clips_done": 0, "clips_failed": 0}
+
+    def write(self) -> None:
+        self.doc["updated_at"] = time.time()
+        write_json(self.path, self.doc)
+
+    def clip(self, ok: bool) -> None:
+        self.doc["clips_done"] += 1
+        self.doc["clips_failed"] += 0 if ok else 1
+        self.write()
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+def _scheduler_job_id() -> str | None:
+    """The job id a scheduler gave this process, for display only (never used to decide)."""
+    array_job, task = os.environ.get("SLURM_ARRAY_JOB_ID"), os.environ.get("SLURM_ARRAY_TASK_ID")
+    if array_job and task:
+        return f"{array_job}_{task}"
+    return os.environ.get("SLURM_JOB_ID")
+
+
+def read_progress(run_dir: str | Path) -> list[UnitProgress]:
+    """Units some worker is on (or was on when it died: compare `updated_at` with now; on the same
+    host `pid_alive` tells). Units with a done marker are left out."""
+    layout = RunLayout(Path(run_dir))
+    d = progress_dir(layout)
+    out = []
+    for p in sorted(d.glob("*.json")) if d.is_dir() else []:
+        if layout.done(p.stem).is_file():
+            continue
+        try:
+            doc = json.loads(p.read_text())
+            out.append(UnitProgress(**{f.name: doc[f.name] for f in dataclasses.fields(UnitProgress)}))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # removed or replaced while reading
+    return out
+
+
+def pid_alive(progress: UnitProgress) -> bool | None:
+    """Whether the recorded worker still runs: None when it ran on another host."""
+    if progress.host != socket.gethostname():
+        return None
+    try:
+        os.kill(progress.pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# ---- the contract -------------------------------------------------------------------------------
+
+@runtime_checkable
+class Executor(Protocol):
+    name: str
+
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
+            ) -> tuple[list[UnitResult], Problems]:
+        """Run `units` (each through `run_shard`). Returns the results of the units this call
+        finished, and {unit: why} for the ones it did not (busy, failed, died). A unit the run
+        folder already lists as done is in neither."""
+        ...
+
+
+def collect(outcomes: Sequence[ShardOutcome]) -> tuple[list[UnitResult], Problems]:
+    results: list[UnitResult] = []
+    problems: Problems = {}
+    for o in outcomes:
+        if o.status == DONE and o.result is not None:
+            results.append(o.result)
+        elif o.status != ALREADY_DONE:
+            problems[o.unit] = o.message or o.status
+    return results, problems
+
+
+def report_clips(run_dir: str | Path, unit_name: str, on_clip: Tick | None) -> None:
+    """For executors whose workers cannot call back: after a unit is done, tick its clips from
+    the files it wrote (good rows, then error rows)."""
+    if on_clip is None:
+        return
+    layout = RunLayout(Path(run_dir))
+    if not layout.done(unit_name).is_file():
+        return
+    for cid in pq.read_table(layout.shard(unit_name), columns=["clip_id"]).column("clip_id").to_pylist():
+        on_clip(cid, True)
+    for cid in pq.read_table(layout.errors(unit_name), columns=["clip_id"]).column("clip_id").to_pylist():
+        on_clip(cid, False)
+
+
+def run_with_retries(executor: Executor, run_dir: str | Path, units: Sequence[Unit],
+                     on_clip: Tick | None = None, retries: int = 0) -> tuple[list[UnitResult], Problems]:
+    """Run `units`, then up to `retries` more rounds over those of them that the run folder still
+    lists as not done, leaving out the ones another process holds (its launch owns them)."""
+    layout = RunLayout(Path(run_dir))
+    _, config_hash = load_run_config(layout)
+    results: list[UnitResult] = []
+    problems: Problems = {}
+    todo = list(units)
+    for round_no in range(max(0, retries) + 1):
+        if not todo:
+            break
+        if round_no:
+            log.info("retry round %d: %d unit(s)", round_no, len(todo))
+        res, probs = executor.run(layout.root, todo, on_clip=on_clip)
+        results += res
+        for r in res:
+            problems.pop(r.unit, None)
+        problems.update(probs)
+        todo = [u for u in todo if u.name in probs and not probs[u.name].startswith(BUSY)
+                and not is_done(layout, u, config_hash)]
+    for u in units:  # done by someone, meanwhile: not a problem of this launch
+        if u.name in problems and is_done(layout, u, config_hash):
+            problems.pop(u.name)
+    return results, problems
+
+
+# ---- stage resources and passes ----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Resources:
+    """What one task asks of a scheduler."""
+
+    cpus: float = 1.0
+    gpus: float = 0.0
+
+    def merge(self, other: "Resources") -> "Resources":
+        return Resources(max(self.cpus, other.cpus), max(self.gpus, other.gpus))
+
+    @property
+    def needs_gpu(self) -> bool:
+        return self.gpus > 0
+
+
+# stage -> (backend registry kind, config section) for stages whose model comes from the
+# backend registry; classify is judged by where its server is (see _classify_needs_gpu)
+MODEL_STAGES: dict[str, tuple[str, str]] = {
+    "detect": ("detector", "detect"),
+    "contact": ("segmenter", "segment"),
+    "track": ("tracker", "track"),
+}
+
+
+def _backend_needs_gpu(kind: str, section: Any) -> bool:
+    """A backend runs on a GPU when its constructor names a `device` parameter and the configured
+    device is not the CPU. Backends outside the registry (e.g. detections read from files) and
+    ones that take no device (LK, the offline segmenter) need none."""
+    from ..backends.registry import UnknownBackend, registry
+
+    try:
+        factory = registry(kind).get(section.backend)
+    except UnknownBackend:
+        return False
+    device = str(getattr(section, "device", "cpu") or "cpu")
+    return "device" in inspect.signature(factory).parameters and not device.startswith("cpu")
+
+
+def _classify_needs_gpu(cfg: RunConfig) -> bool:
+    """An LLM served on the worker's own node (loopback base_url) shares that node's GPU."""
+    url = cfg.classify.base_url
+    if not url:
+        return False
+    host = (urlparse(url).hostname or "").lower()
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def stage_resources(cfg: RunConfig, stage_names: Sequence[str] | None = None) -> dict[str, Resources]:
+    """Resources each stage of the chain declares, from the configured backends."""
+    if stage_names is None:
+        from ..stages import build_stages
+
+        stage_names = [s.name for s in build_stages(cfg)]
+    out = {}
+    for name in stage_names:
+        gpu = False
+        if name in MODEL_STAGES:
+            kind, section = MODEL_STAGES[name]
+            gpu = _backend_needs_gpu(kind, getattr(cfg, section))
+        elif name == "classify":
+            gpu = _classify_needs_gpu(cfg)
+        out[name] = Resources(cpus=1.0, gpus=1.0 if gpu else 0.0)
+    return out
+
+
+@dataclass(frozen=True)
+class Pass:
+    name: str  # "all" | "cpu" | "gpu"
+    stages: tuple[str, ...]
+    resources: Resources
+
+
+def plan_passes(cfg: RunConfig, split: bool, stage_names: Sequence[str] | None = None) -> list[Pass]:
+    """The chain as one pass ("all", asking for a GPU when any stage needs one), or split at the
+    first GPU stage into a "cpu" pass (the stages before it) and a "gpu" pass (it and the rest)."""
+    res = stage_resources(cfg, stage_names)
+    names = list(res)
+
+    def merged(stages: Sequence[str]) -> Resources:
+        out = Resources()
+        for s in stages:
+            out = out.merge(res[s])
+        return out
+
+    if not split:
+        return [Pass("all", tuple(names), merged(names))]
+    first_gpu = next((i for i, n in enumerate(names) if res[n].needs_gpu), len(names))
+    passes = []
+    if first_gpu > 0:
+        passes.append(Pass("cpu", tuple(names[:first_gpu]), merged(names[:first_gpu])))
+    if first_gpu < len(names):
+        passes.append(Pass("gpu", tuple(names[first_gpu:]), merged(names[first_gpu:])))
+    return passes
+
+
+def run_resources(run_dir: str | Path) -> Resources:
+    """What one unit of this run asks for when the whole chain runs in one pass."""
+    cfg, _ = load_run_config(RunLayout(Path(run_dir)))
+    return plan_passes(cfg, split=False)[0].resources
+
+
+# ---- executor settings (never part of the run's config hash) --------------------------------------
+
+class ExecutorConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class LocalSettings:
+    workers: int = 1
+
+
+@dataclass(frozen=True)
+class SlurmSettings:
+    # submitit backend: "slurm" on a cluster; "local" (subprocesses) and "debug" (in-process)
+    # stand in for it where there is no Slurm (tests, a laptop)
+    cluster: str = "slurm"
+    folder: str | None = None  # submitit's job files and logs; default RUN/slurm (a shared filesystem)
+    job_name: str = "textaff"
+    partition: str | None = None
+    time_min: int = 120  # per array task; pack shards (shard_max_cost) so one fits in it
+    cpus_per_task: int | None = None  # None: from the stages' resources
+    gpus_per_node: int | None = None  # None: 1 when a stage needs a GPU, else 0
+    mem_gb: float | None = 16.0
+    array_parallelism: int = 64  # array tasks running at once (%N); local: processes at once
+    max_array_size: int = 1000  # the cluster's MaxArraySize: more units are grouped per task
+    max_requeue: int = 3  # timeouts / preemptions requeued through submitit's checkpointing
+    signal_delay_s: int = 120  # USR2 this long before the time limit: checkpoint and requeue
+    requeue: bool = True  # sbatch --requeue (the scheduler may requeue on preemption / node failure)
+    account: str | None = None
+    qos: str | None = None
+    constraint: str | None = None
+    exclude: str | None = None
+    setup: tuple[str, ...] = ()  # shell lines run before each task (module load, source venv/bin/activate)
+    python: str | None = None  # command that runs Python on the nodes (default: this interpreter's path)
+    additional: dict[str, Any] = field(default_factory=dict)  # other sbatch flags, e.g. {"mail-type": "END"}
+    poll_s: float = 30.0  # how often the submitting process looks at the jobs (local/debug: 0.2)
+
+
+@dataclass(frozen=True)
+class RaySettings:
+    address: str | None = None  # None: start a local Ray; "auto" or "ray://HEAD:10001": connect
+    num_cpus: int | None = None  # local start only: CPUs Ray may use (default: all)
+    num_gpus: int | None = None  # local start only
+    object_store_mb: int = 512  # local start only: caps the object store (units return small values)
+    cpus_per_task: float | None = None  # None: from the stages' resources
+    gpus_per_task: float | None = None  # None: 1 when a stage needs a GPU, else 0
+    memory_mb_per_task: int | None = None  # Ray's `memory` request per task
+    max_in_flight: int | None = None  # tasks submitted at once (default: all pending units)
+    shutdown: bool = True  # shut down a runtime this executor started, when the launch ends
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    kind: str = "local"  # registry name: "local" | "slurm" | "ray"
+    retries: int = 0  # extra rounds over units that did not finish (busy ones excluded)
+    local: LocalSettings = field(default_factory=LocalSettings)
+    slurm: SlurmSettings = field(default_factory=SlurmSettings)
+    ray: RaySettings = field(default_factory=RaySettings)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _settings(cls: type, data: dict[str, Any], where: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in (data or {}).items():
+        if key not in fields:
+            raise ExecutorConfigError(f"unknown executor setting '{where}{key}'; known: {sorted(fields)}")
+        f = fields[key]
+        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
+        if sub is not None and dataclasses.is_dataclass(sub):
+            if not isinstance(value, dict):
+                raise ExecutorConfigError(f"executor setting {where}{key} must be a mapping")
+            kwargs[key] = _settings(sub, value, f"{where}{key}.")
+        elif isinstance(f.default, tuple) and isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def load_executor_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None
+                         ) -> ExecutorConfig:
+    """Executor settings from a YAML file (top level: kind, retries, local, slurm, ray — or the
+    same under an `executor:` key) and dotted overrides like {"slurm.partition": "gpu"}."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ExecutorConfigError(f"executor config not found: {p}")
+        loaded = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ExecutorConfigError(f"{p}: top level must be a mapping")
+        data = loaded.get("executor", loaded)
+    for dotted, value in (overrides or {}).items():
+        node = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return _settings(ExecutorConfig, data, "")
+
+
+# ---- registry ------------------------------------------------------------------------------------
+
+ExecutorFactory = Callable[[ExecutorConfig], Executor]
+_EXECUTORS: dict[str, ExecutorFactory] = {}
+# modules whose import registers the built-in executors (imported on first use, so that neither
+# submitit nor ray is imported by a build that does not use them)
+PROVIDERS: dict[str, str] = {"local": "local", "slurm": "slurm", "ray": "ray_exec"}
+
+
+def register_executor(name: str) -> Callable[[ExecutorFactory], ExecutorFactory]:
+    def deco(factory: ExecutorFactory) -> ExecutorFactory:
+        if name in _EXECUTORS and _EXECUTORS[name] is not factory:
+            raise ValueError(f"executor {name!r} is registered twice")
+        _EXECUTORS[name] = factory
+        return factory
+
+    return deco
+
+
+def executor_names() -> list[str]:
+    return sorted(set(_EXECUTORS) | set(PROVIDERS))
+
+
+def create_executor(cfg: ExecutorConfig) -> Executor:
+    if cfg.kind not in _EXECUTORS and cfg.kind in PROVIDERS:
+        importlib.import_module(f"{__package__}.{PROVIDERS[cfg.kind]}")
+    try:
+        factory = _EXECUTORS[cfg.kind]
+    except KeyError:
+        raise ExecutorConfigError(f"unknown executor {cfg.kind!r}; known: {', '.join(executor_names())}") from None
+    return factory(cfg)

@@ -1,0 +1,210 @@
+"""The Slurm executor, through submitit: the pending units go out as one job array (each array
+task runs one unit, or a contiguous group of units when there are more than the cluster's
+MaxArraySize), with partition, time, CPUs, GPUs and memory from SlurmSettings and the stages'
+resources, and at most `array_parallelism` tasks running at once.
+
+Timeouts and preemption: each task is a submitit Checkpointable. Slurm signals USR2
+`signal_delay_s` before the time limit (and on preemption, where the cluster has a grace time);
+submitit then resubmits the same task with the same units and requeues the job, up to
+`max_requeue` times. The requeued task skips the units its first run finished — `run_shard`
+re-reads the run folder — and reruns the one it was on (the killed process held its locks, which
+the kernel released). A task that dies for good leaves its unfinished units pending for the next
+launch.
+
+submitit's "local" (subprocesses, signals and requeues included) and "debug" (in-process)
+executors stand in for Slurm where there is none.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from ..runner import UnitResult
+from ..state import Unit
+from .base import (DIED, DONE, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick, collect,
+                   register_executor, report_clips, run_resources, run_shard)
+
+log = logging.getLogger(__name__)
+
+try:  # submitit is light (pure Python); the class below must derive from its Checkpointable
+    from submitit.helpers import Checkpointable as _Checkpointable
+except ImportError:  # pragma: no cover - reported when the executor is built
+    _Checkpointable = object  # type: ignore[assignment,misc]
+
+
+class ShardTask(_Checkpointable):  # type: ignore[misc,valid-type]
+    """One array task: its units in order, each through run_shard. Requeued with the same
+    arguments on timeout / preemption (submitit's default checkpoint)."""
+
+    def __call__(self, run_dir: str, unit_names: list[str]) -> list[ShardOutcome]:
+        return [run_shard(run_dir, u, executor="slurm") for u in unit_names]
+
+
+@dataclass(frozen=True)
+class JobPlan:
+    """What one launch submits: the units of each array task, and submitit's parameters."""
+
+    cluster: str
+    folder: Path
+    tasks: list[list[str]]
+    parameters: dict[str, Any]
+    max_requeue: int
+    python: str | None = None
+
+    @property
+    def array_size(self) -> int:
+        return len(self.tasks)
+
+
+def group_units(unit_names: Sequence[str], max_tasks: int) -> list[list[str]]:
+    """Contiguous, balanced groups (neighbouring shards read the same videos): one unit per task
+    unless there are more units than `max_tasks`."""
+    n = len(unit_names)
+    if n == 0:
+        return []
+    k = min(n, max(1, max_tasks))
+    per, extra = divmod(n, k)
+    out, i = [], 0
+    for j in range(k):
+        size = per + (1 if j < extra else 0)
+        out.append(list(unit_names[i:i + size]))
+        i += size
+    return out
+
+
+def plan_jobs(run_dir: str | Path, units: Sequence[Unit], settings: SlurmSettings,
+              resources: Resources | None = None) -> JobPlan:
+    """The array and its parameters for `units` (pure: nothing is submitted)."""
+    res = resources if resources is not None else run_resources(run_dir)
+    folder = Path(settings.folder) if settings.folder else Path(run_dir) / "slurm"
+    # on Slurm one array holds up to MaxArraySize tasks and `%N` caps the running ones; the local
+    # stand-in has no array: it starts every task at once, so the cap is the number of tasks
+    max_tasks = settings.max_array_size if settings.cluster == "slurm" else settings.array_parallelism
+    tasks = group_units([u.name for u in units], max_tasks)
+    cpus = settings.cpus_per_task if settings.cpus_per_task is not None else max(1, math.ceil(res.cpus))
+    gpus = settings.gpus_per_node if settings.gpus_per_node is not None else math.ceil(res.gpus)
+    params: dict[str, Any] = {
+        "name": settings.job_name,
+        "timeout_min": int(settings.time_min),
+        "cpus_per_task": int(cpus),
+        "tasks_per_node": 1,
+        "nodes": 1,
+        "slurm_array_parallelism": int(settings.array_parallelism),
+        "slurm_signal_delay_s": int(settings.signal_delay_s),
+    }
+    if gpus:
+        params["gpus_per_node"] = int(gpus)
+    if settings.mem_gb is not None:
+        params["mem_gb"] = settings.mem_gb
+    for key in ("partition", "account", "qos", "constraint", "exclude"):
+        value = getattr(settings, key)
+        if value is not None:
+            params[f"slurm_{key}"] = value
+    if settings.setup:
+        params["slurm_setup"] = list(settings.setup)
+    extra = dict(settings.additional)
+    if settings.requeue:
+        extra.setdefault("requeue", True)
+    if extra:
+        params["slurm_additional_parameters"] = extra
+    return JobPlan(settings.cluster, folder, tasks, params, settings.max_requeue, settings.python)
+
+
+def make_submitit_executor(plan: JobPlan):
+    """submitit's AutoExecutor for the plan (on "slurm" it needs srun on PATH)."""
+    try:
+        import submitit
+    except ImportError as e:  # pragma: no cover
+        raise RuntimeError("the slurm executor needs the `submitit` package (pip install submitit)") from e
+    plan.folder.mkdir(parents=True, exist_ok=True)
+    extra = {"slurm_python": plan.python} if plan.python else {}
+    ex = submitit.AutoExecutor(folder=plan.folder / "%j", cluster=plan.cluster, slurm_max_num_timeout=plan.max_requeue,
+                               local_max_num_timeout=plan.max_requeue, **extra)
+    ex.update_parameters(**plan.parameters)
+    return ex
+
+
+def submit(run_dir: str | Path, plan: JobPlan) -> list[Any]:
+    """Submit the plan as one array; returns submitit's jobs, one per task."""
+    if not plan.tasks:
+        return []
+    ex = make_submitit_executor(plan)
+    run_dir = str(Path(run_dir).resolve())
+    task = ShardTask()
+    jobs = ex.map_array(task, [run_dir] * len(plan.tasks), plan.tasks)
+    log.info("submitted %d task(s) for %d unit(s) (%s, job %s)", len(jobs), sum(map(len, plan.tasks)),
+             plan.cluster, jobs[0].job_id.split("_")[0] if jobs else "-")
+    return jobs
+
+
+def wait(run_dir: str | Path, jobs: Sequence[Any], plan: JobPlan, poll_s: float,
+         on_clip: Tick | None = None) -> tuple[list[UnitResult], Problems]:
+    """Collect the tasks' outcomes as they finish; a task that ended without returning (killed,
+    out of memory, requeued too often) leaves its unfinished units as DIED problems."""
+    outcomes: list[ShardOutcome] = []
+    pending = {id(j): (j, units) for j, units in zip(jobs, plan.tasks)}
+    while pending:
+        finished = [k for k, (j, _) in pending.items() if j.done()]
+        if not finished:
+            time.sleep(poll_s)
+            continue
+        for k in finished:
+            job, units = pending.pop(k)
+            try:
+                if plan.cluster == "local" and not job.paths.result_pickle.exists():
+                    # on a local filesystem a finished job without a result died; submitit would
+                    # wait for the file as for a slow shared filesystem
+                    raise RuntimeError("no result (the task process was killed)")
+                got = job.result()
+            except Exception as e:  # submitit's UncompletedJobError / FailedJobError
+                reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+                got = [ShardOutcome(u, DIED, message=f"died: job {job.job_id} ended: {reason}") for u in units]
+            for o in got:
+                if o.status == DONE:
+                    report_clips(run_dir, o.unit, on_clip)
+            outcomes += got
+    return collect(outcomes)
+
+
+class SlurmExecutor:
+    name = "slurm"
+
+    def __init__(self, settings: SlurmSettings):
+        self.settings = settings
+
+    def plan(self, run_dir: str | Path, units: Sequence[Unit]) -> JobPlan:
+        return plan_jobs(run_dir, units, self.settings)
+
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
+            ) -> tuple[list[UnitResult], Problems]:
+        plan = self.plan(run_dir, units)
+        jobs = submit(run_dir, plan)
+        poll = self.settings.poll_s if self.settings.cluster == "slurm" else min(self.settings.poll_s, 0.2)
+        return wait(run_dir, jobs, plan, poll, on_clip)
+
+
+@register_executor("slurm")
+def _make(cfg: ExecutorConfig) -> SlurmExecutor:
+    return SlurmExecutor(cfg.slurm)
+
+
+def describe_plan(plan: JobPlan) -> str:
+    """Human-readable summary of what `run` would submit (for --dry-run)."""
+    p = plan.parameters
+    lines = [
+        f"cluster: {plan.cluster}   folder: {plan.folder}",
+        f"array: {plan.array_size} task(s) for {sum(map(len, plan.tasks))} unit(s), "
+        f"at most {p['slurm_array_parallelism']} running",
+        f"per task: {p['cpus_per_task']} cpu, {p.get('gpus_per_node', 0)} gpu, "
+        f"{p.get('mem_gb', '-')} GB, {p['timeout_min']} min"
+        + (f", partition {p['slurm_partition']}" if "slurm_partition" in p else ""),
+        f"requeue: up to {plan.max_requeue} timeout(s)/preemption(s), USR2 {p['slurm_signal_delay_s']} s "
+        f"before the limit" + (", sbatch --requeue" if p.get("slurm_additional_parameters", {}).get("requeue")
+                              else ""),
+    ]
+    return "\n".join(lines)
