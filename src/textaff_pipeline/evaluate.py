@@ -354,6 +354,7 @@ class EvalReport:
     gold_errors: list[ErrorRecord]  # records that could not be converted (not scored)
     config: EvalConfig
     systems: list[SystemReport]
+    gold_settings: dict[str, Any] = field(default_factory=dict)  # how the gold was converted
 
     def group_keys(self) -> list[tuple[str, str]]:
         return [(i, a) for i in (ALL,) + INTERACTIONS for a in (ALL,) + ACTION_GROUPS]
@@ -380,7 +381,7 @@ class EvalReport:
         return {
             "gold": {"source": self.gold_source, "records": self.n_gold,
                      "converted": self.n_gold - len(self.gold_errors),
-                     "errors": [asdict(e) for e in self.gold_errors]},
+                     "errors": [asdict(e) for e in self.gold_errors], "settings": self.gold_settings},
             "config": asdict(self.config),
             "systems": systems,
         }
@@ -518,6 +519,7 @@ def evaluate_files(
         found = next((c for c in (_run_label_configs(Path(p)) for p in preds) if c is not None), None)
         contact = contact or (found[0] if found else ContactConfig())
         fit = fit or (found[1] if found else FitConfig())
+    annotation_cfg = annotation_cfg or AnnotationConfig()
     anns = read_annotations(gold)
     labels, errors = convert_annotations(anns, contact, fit, annotation_cfg)
     if baselines:
@@ -525,7 +527,9 @@ def evaluate_files(
 
         prior_table = load_predictions(prior) if prior is not None else systems[0].table
         systems += reference_systems(systems[0].table, prior_table)
-    return evaluate(systems, labels, cfg, gold_source=str(gold), n_gold=len(anns), gold_errors=errors)
+    report = evaluate(systems, labels, cfg, gold_source=str(gold), n_gold=len(anns), gold_errors=errors)
+    report.gold_settings = {"annotation": asdict(annotation_cfg), "contact": asdict(contact), "fit": asdict(fit)}
+    return report
 
 
 def default_out_dir(pred: str | Path) -> Path:

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -91,6 +91,8 @@ class OfflineParams:
     colour_k: float = 3.0  # hand colour: within colour_k robust sigmas on each YCrCb channel
     colour_floor: tuple[float, float, float] = (12.0, 3.0, 3.0)  # min sigma of Y, Cr, Cb
     min_colour_seeds: int = 10
+    seed_reach_px: int = 12  # hand colour seeds lie within this of the object
+    hand_reach_px: int = 20  # the onset's seed group lies within this of a moving pixel (hand, tool)
     min_hand_share: float = 0.0012  # smallest hand component, share of the frame
     second_hand_share: float = 0.5  # a second hand must be at least this x the first one
     close_px: int = 5
@@ -255,11 +257,15 @@ def _groups(points: np.ndarray, radius: float) -> list[np.ndarray]:
     return out
 
 
-def find_onset(tracks: CameraTracks, p: OfflineParams) -> Onset | None:
+def find_onset(tracks: CameraTracks, p: OfflineParams,
+               near_hand: Callable[[int, np.ndarray], bool] | None = None) -> Onset | None:
+    """The onset and its seed group: the largest group (latest on ties) whose tracks change at
+    the same frame and move rigidly, and, when `near_hand` is given, that something moving
+    touches (near_hand(k, (G, 2) analysis px of the group in frame k) -> bool)."""
     pts = tracks.points
     T = pts.shape[0]
     c, ok = change_frames(tracks.world(), p)
-    best: tuple[int, np.ndarray] | None = None
+    found: list[tuple[int, np.ndarray]] = []
     for k in range(1, T - 1):
         ids = np.nonzero(ok & (c == k))[0]
         if len(ids) < p.min_group:
@@ -274,16 +280,16 @@ def find_onset(tracks: CameraTracks, p: OfflineParams) -> Onset | None:
             A, inl = _similarity(pts[k, sub], pts[f, sub], p.group_ransac_px)
             if A is None:
                 continue
-            sub = sub[inl]
-            if best is None or len(sub) > len(best[1]) or (len(sub) == len(best[1]) and k > best[0]):
-                best = (k, sub)
-    if best is None or len(best[1]) < p.min_group:
-        return None
-    o, group = best
-    motions = group_motions(pts, group, o, p)
-    if len(motions) < 2:
-        return None
-    return Onset(o, group, motions)
+            if inl.sum() >= p.min_group:
+                found.append((k, sub[inl]))
+    found.sort(key=lambda kg: (len(kg[1]), kg[0]), reverse=True)
+    for o, group in found:
+        if near_hand is not None and not near_hand(o, pts[o, group]):
+            continue
+        motions = group_motions(pts, group, o, p)
+        if len(motions) >= 2:
+            return Onset(o, group, motions)
+    return None
 
 
 def group_motions(pts: np.ndarray, group: np.ndarray, o: int, p: OfflineParams) -> dict[int, np.ndarray]:
@@ -362,12 +368,11 @@ def onset_layers(onset: Onset, tracks: CameraTracks, blurred: Sequence[np.ndarra
         object_mask[y, x] = True
     carried = cv2.morphologyEx((rigid & ~at_rest).astype(np.uint8), cv2.MORPH_OPEN,
                                np.ones((2, 2), np.uint8)).astype(bool)
-    seeds = (carried & skin_mask(small[o])).astype(np.uint8)
-    n, lab, _, _ = cv2.connectedComponentsWithStats(seeds)
-    near = cv2.dilate(object_mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-    touching = np.unique(lab[near & (seeds > 0)])
-    touching = touching[touching > 0]
-    hand_seeds = np.isin(lab, touching) if len(touching) else seeds.astype(bool)
+    # hand colour seeds: carried skin-coloured pixels within seed_reach_px of the object (the
+    # hand touches it; the forearm, a sleeve that may pass the skin rule, is farther)
+    reach = 2 * p.seed_reach_px + 1
+    near = cv2.dilate(object_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (reach, reach)))
+    hand_seeds = carried & skin_mask(small[o]) & (near > 0)
     return Layers(object_mask, carried, hand_seeds)
 
 
@@ -439,22 +444,43 @@ class OfflineDetector:
         grays = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in small]
         blurred = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), p.blur_sigma) for f in small]
         tracks = track_camera(grays, p)
-        onset = find_onset(tracks, p)
+        foreground = [None] * T  # frame k -> (h, w) bool, computed once when first needed
+
+        def moving(k: int) -> np.ndarray:
+            if foreground[k] is None:
+                foreground[k] = self._foreground(k, blurred, tracks)
+            return foreground[k]
+
+        reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.hand_reach_px + 1,) * 2)
+
+        def near_hand(k: int, group_pts: np.ndarray) -> bool:  # a moving pixel (hand, tool) near it
+            m = cv2.dilate(moving(k).astype(np.uint8), reach)
+            xy = np.clip(np.round(group_pts).astype(np.int64), 0, [size[0] - 1, size[1] - 1])
+            return bool(m[xy[:, 1], xy[:, 0]].any())
+
+        onset = find_onset(tracks, p, near_hand)
         layers = onset_layers(onset, tracks, blurred, small, p) if onset is not None else None
         if onset is not None and layers is None:
             onset = None
         model = None
         if layers is not None and layers.hand_seeds.sum() >= p.min_colour_seeds:
             model = ColourModel.fit(ycc[onset.frame][layers.hand_seeds].astype(np.float64), p.colour_floor)
-        hands = []
-        for k in range(T):
-            colour = model.mask(ycc[k], p.colour_k) if model is not None else skin_mask(small[k])
-            hands.append(self._hand_boxes(colour & self._foreground(k, blurred, tracks)))
         objects: list[np.ndarray | None] = [None] * T
         carried: list[np.ndarray | None] = [None] * T
+        object_px: list[np.ndarray | None] = [None] * T
         if onset is not None and layers is not None:
             objects = object_boxes(onset, layers, tracks)
             carried = carried_points(onset, layers, T, p.contact_lead)
+            object_px = moved_object_masks(onset, layers, T)
+        hands = []
+        for k in range(T):
+            colour = model.mask(ycc[k], p.colour_k) if model is not None else skin_mask(small[k])
+            cand = moving(k)
+            if carried[k] is not None:  # pixels that move with the object are hand candidates too
+                cand = cand | _rasterize(carried[k], cand.shape)
+            if object_px[k] is not None:  # the moving object is not the hand, whatever its colour
+                cand = cand & ~object_px[k]
+            hands.append(self._hand_boxes(colour & cand))
         log.debug("offline detector: %d frames, onset %s, %d links failed", T,
                   None if onset is None else onset.frame, int((~tracks.link_ok).sum()))
         return self._assemble(frame_indices, hands, objects, carried, (sx, sy), (W, H))
@@ -569,6 +595,29 @@ def carried_points(onset: Onset, layers: Layers, T: int, lead: int) -> list[np.n
         elif k in onset.motions:
             out[k] = apply_a(onset.motions[k], pix)
     return out
+
+
+def moved_object_masks(onset: Onset, layers: Layers, T: int) -> list[np.ndarray | None]:
+    """(h, w) bool object pixels in every frame after the onset (the object mask along the
+    group's similarity); None up to the onset and where the motion is unknown."""
+    h, w = layers.object_mask.shape
+    src = layers.object_mask.astype(np.uint8)
+    out: list[np.ndarray | None] = [None] * T
+    for k in range(onset.frame + 1, T):
+        A = onset.motions.get(k)
+        if A is not None:
+            out[k] = cv2.warpAffine(src, A, (w, h), flags=cv2.INTER_NEAREST) > 0
+    return out
+
+
+def _rasterize(pts: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(N, 2) px -> (h, w) bool with each point's pixel and its 3x3 neighbours set."""
+    h, w = shape
+    m = np.zeros((h, w), dtype=np.uint8)
+    xy = np.round(pts).astype(np.int64)
+    keep = (xy[:, 0] >= 0) & (xy[:, 1] >= 0) & (xy[:, 0] < w) & (xy[:, 1] < h)
+    m[xy[keep, 1], xy[keep, 0]] = 1
+    return cv2.dilate(m, np.ones((3, 3), np.uint8)) > 0
 
 
 def _to_box(b: np.ndarray | None, sx: float, sy: float, W: int, H: int) -> Box | None:
