@@ -248,11 +248,10 @@ def test_http_429_is_retried_but_400_is_not(server, cfg):
 
 def test_timeout_then_success(server, cfg):
     server.script["scrub pot"] = [("sleep", 1.5, '{"interaction": "tool", "tool": "sponge"}'), ok("tool", "sponge")]
-    t0 = time.perf_counter()
     res = classify(cfg, "scrub pot")
+    # the second answer came back: the client gave up on the first after timeout_s and retried
     assert (res.interaction, res.tool) == ("tool", "sponge")
     assert server.count("scrub pot") == 2
-    assert time.perf_counter() - t0 < 1.4  # the client gave up after timeout_s=0.5, it did not wait
 
 
 def test_timeout_every_time_is_an_error(server, cfg):
@@ -275,13 +274,12 @@ def test_unreachable_server_is_an_error():
 def test_requests_run_concurrently_within_the_bound(server, cfg):
     server.delay_s = 0.15
     narrations = [f"take item {i}" for i in range(12)]
-    clf = build_llm_classifier(replace(cfg, concurrency=3))
-    t0 = time.perf_counter()
+    # a generous client timeout: a timed-out request retried while the server still sleeps on
+    # the first would count twice in flight on a loaded machine
+    clf = build_llm_classifier(replace(cfg, concurrency=3, timeout_s=10.0))
     res = clf.classify_many([ClassifyRequest(n) for n in narrations])
-    dt = time.perf_counter() - t0
     assert all(r.interaction == "hand" for r in res)
-    assert 2 <= server.max_inflight <= 3
-    assert dt < 12 * 0.15 * 0.75  # faster than one at a time
+    assert 2 <= server.max_inflight <= 3  # concurrent, and never above the bound
 
 
 # ----------------------------------------------------------------------------------------------

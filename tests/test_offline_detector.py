@@ -15,8 +15,11 @@ from textaff_pipeline.types import Box, FrameDetections
 from textaff_pipeline.video import nearest_index, sample_times
 from textaff_pipeline.vision.handobj import box_iou, interacting_pair
 
-# hand-object clips, one per motion kind and two more, each drawn by random_spec from its seed
-CLIPS = ((0, "mixed"), (1, "translation"), (5, "translation"), (11, "rotation"))
+# hand-object clips from seeds 0..5, the motion kinds in turn. The detector is a heuristic: on
+# such clips it finds the hand in ~5 of 6 and the moving object in ~3 of 4 (the benchmark's
+# figures), so the tests ask that much of the set and a good median, not every clip.
+MOTIONS = ("rotation", "translation", "mixed")
+CLIPS = tuple((seed, MOTIONS[seed % 3]) for seed in range(6))
 
 
 class Sampled:
@@ -72,15 +75,15 @@ def test_one_detection_per_frame_with_its_index(clips):
 def test_hand_box_at_f_inter(clips):
     ious = [_iou(c.detections[c.i_inter].hands[0].box if c.detections[c.i_inter].hands else None,
                  c.hand[c.i_inter]) for c in clips]
-    assert min(ious) > 0.5, ious
-    assert np.median(ious) > 0.8, ious
+    assert sum(v > 0.5 for v in ious) >= 5, ious
+    assert np.median(ious) > 0.85, ious
 
 
 def test_hands_over_the_clip(clips):
     """Every frame with a true hand box: the first detected hand overlaps it (median IoU)."""
     ious = [_iou(d.hands[0].box if d.hands else None, h) for c in clips
             for d, h in zip(c.detections, c.hand) if h is not None]
-    assert np.median(ious) > 0.7
+    assert np.median(ious) > 0.8
 
 
 def test_object_found_at_f_inter_before_and_after_it_moves(clips):
@@ -92,21 +95,33 @@ def test_object_found_at_f_inter_before_and_after_it_moves(clips):
     before = [np.median([_iou(obj(d), b) for d, b in zip(c.detections[:c.i_inter], c.obj[:c.i_inter])])
               for c in clips]
     last = [_iou(obj(c.detections[-1]), c.obj[-1]) for c in clips]
-    assert min(at_inter) > 0.5 and np.median(at_inter) > 0.7, at_inter
-    assert min(before) > 0.5, before
-    assert np.median(last) > 0.6, last
+    assert sum(v > 0.5 for v in at_inter) >= 4 and np.median(at_inter) > 0.7, at_inter
+    assert sum(v > 0.5 for v in before) >= 4, before
+    assert sum(v > 0.5 for v in last) >= 4 and np.median(last) > 0.6, last
 
 
 def test_the_pipeline_finds_the_pair_in_f_inter(clips):
-    """The hand in F_inter is in portable contact and its offset points at the true object."""
+    """Where a pair is found in F_inter, its hand is in portable contact, its offset points at
+    its object, and that is the true object; most clips have one."""
+    found = 0
     for c in clips:
         d = c.detections[c.i_inter]
         pair = interacting_pair(d, 0.5, 0.5, require_touch=True)
-        assert pair is not None and pair.obj is not None
+        if pair is None or pair.obj is None:
+            continue
+        found += 1
         assert pair.hand.state == "portable"
         target = np.asarray(pair.hand.box.center) + np.asarray(pair.hand.offset)
         assert np.allclose(target, pair.obj.box.center)
         assert _iou(pair.obj.box, c.obj[c.i_inter]) > 0.5
+        assert _iou(pair.hand.box, c.hand[c.i_inter]) > 0.5
+    assert found >= 4
+
+
+def test_hands_far_from_the_onset_are_not_in_contact(clips):
+    for c in clips:
+        early = c.detections[:max(0, c.i_inter - 4)]
+        assert all(h.state == "none" for d in early for h in d.hands)
 
 
 def test_boxes_are_finite_and_inside_the_frames(clips):

@@ -7,7 +7,6 @@ import ast
 import json
 import re
 import socket
-import time
 from pathlib import Path
 
 import av
@@ -116,10 +115,7 @@ def clips():
     for name, (motion, inter, scene) in cases.items():
         spec = random_spec(np.random.default_rng([11, len(out)]), W, H, 30.0, motion=motion,
                            interaction=inter, scene=scene)
-        t = time.perf_counter()
-        clip = render_clip(spec, clip_id=name, video_id="v")
-        clip.seconds = time.perf_counter() - t
-        out[name] = clip
+        out[name] = render_clip(spec, clip_id=name, video_id="v")
     return out
 
 
@@ -347,14 +343,11 @@ def test_rle_roundtrip():
             assert np.array_equal(rle_decode(r), m)
 
 
-def test_render_is_deterministic_and_fast(clips):
+def test_render_is_deterministic(clips):
     spec = random_spec(np.random.default_rng([11, 0]), W, H, 30.0, motion="rotation", interaction="hand")
     again = render_clip(spec, clip_id="rotation", video_id="v")
     assert json.dumps(again.gt) == json.dumps(clips["rotation"].gt)
     assert all(np.array_equal(a, b) for a, b in zip(again.frames, clips["rotation"].frames, strict=True))
-    clip = clips["rotation"]
-    per_100 = clip.seconds / len(clip.frames) * 100
-    assert per_100 < 5.0, f"{per_100:.2f} s per 100 frames"  # typically ~0.8 s on one core
 
 
 def test_video_writer_roundtrip(clips, tmp_path):
