@@ -201,6 +201,8 @@ def test_bad_inputs_are_refused():
         det.detect([f, f.astype(np.float32)], [0, 1])
     with pytest.raises(ValueError):
         det.detect([f, np.zeros((32, 64, 3), dtype=np.uint8)], [0, 1])
+    with pytest.raises(ValueError):
+        det.detect([f[..., 0], f[..., 0]], [0, 1])  # grey frames
 
 
 def test_params_are_a_frozen_dataclass():

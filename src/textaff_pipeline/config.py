@@ -43,13 +43,16 @@ class ClassifyConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
-    backend: str = "auto"  # "auto" (the source's detections file) | "file" | "doh" (run 100DOH)
+    backend: str = "auto"  # "auto" (the source's detections file, else "offline") | "file" |
+    # "offline" (backends/offline_detector.py: colour + motion, no model) | "doh" (run 100DOH)
     hand_threshold: float = 0.5
     object_threshold: float = 0.5
     doh_repo: str | None = None  # 100DOH: path of a built hand_object_detector checkout
     checkpoint: str | None = None  # 100DOH: faster_rcnn checkpoint (.pth), a local file
     doh_cfg: str | None = None  # 100DOH: its YAML config (defaults to the repo's res101)
     device: str = "cpu"
+    offline_scale: float = 0.5  # offline detector: analysis size / frame size
+    offline_max_hands: int = 2  # offline detector: at most this many hands per frame
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,15 @@ class HomographyConfig:
     polish_iters: int = 2  # least-squares refits on the inliers after the robust estimate
     track_direct: bool = True  # also match each tracking frame to F_inter directly (no drift)
     sift_contrast: float = 0.02  # SIFT contrastThreshold (OpenCV's default 0.04 finds fewer)
+    links: str = "flow"  # frame-to-frame links: "flow" (LK on masked corners) | "features" (detect + match)
+    refine: str = "flow"  # the direct F_inter -> F_obs refinement: "flow" | "features"
+    chain_level: int = 1  # obs-span chain this many pyramid levels down (it only seeds the refinement)
+    flow_corners: int = 300  # corners per frame for flow links (Shi-Tomasi, masked)
+    flow_win: int = 21  # LK window, pixels
+    flow_levels: int = 3  # LK pyramid levels
+    flow_fb_px: float = 1.0  # forward-backward consistency of a flow correspondence (0: no check)
+    flow_min_eig: float = 1e-3  # LK corner strength floor (OpenCV's per-pixel minimum eigenvalue)
+    flow_fallback: bool = True  # a broken flow link is retried with features before it counts as broken
 
 
 @dataclass(frozen=True)

@@ -1,42 +1,45 @@
 """Offline hand-object detector for raw video: no model, no weights, no detections file.
 
 Registered as detector "offline". It looks at all the frames of one clip together (the frames
-a clip uses: t_obs..t_inter and the tracking window after it) and uses two facts of a
-manipulation seen by a moving head camera: the camera moves the whole world plane by one
+a clip uses: t_obs..t_inter and the tracking window after it, in time order) and uses two facts
+of a manipulation seen by a moving head camera: the camera moves the whole world plane by one
 homography per frame, and the manipulated object rests in the world until the hand starts
-moving it. Every step below runs on the frames downscaled by `offline_scale`; boxes are scaled
-back to the pixels of the given frames.
+moving it. Every step runs on the frames downscaled by `offline_scale`; boxes are scaled back
+to the pixels of the given frames.
 
 1. Camera. Corners are tracked frame to frame (pyramidal Lucas-Kanade with a forward-backward
    check, replenished where tracks were lost); a RANSAC homography per link, chained, maps
    every frame onto every other. The "world" is the first frame's pixels.
 2. Onset. A track that stays put in the world for `min_static_frames` and then moves away
    gives a change frame. The onset is the frame where the largest spatially compact group of
-   such tracks that moves rigidly (RANSAC similarity) starts to move; that group seeds the
-   object and carries its motion after the onset (a chained similarity per frame).
+   such tracks that moves rigidly (RANSAC similarity) starts to move, next to something that is
+   moving already (the hand or its tool); the group seeds the object, and a similarity fitted
+   to its tracks carries the onset frame into each later frame.
 3. Layers at the onset. Against a frame f after the onset (the first where the group moved
-   `min_shift_px`), a pixel belongs to the moving rigid group when frame f sampled through the
-   group's similarity explains it better, by `layer_margin` grey levels, than frame f sampled
-   through the camera homography does. Of those pixels, the ones unchanged since `back_gap`
-   frames earlier and since the first frame are the object (it was at rest); the others moved
-   before the onset: the hand (and a held tool).
-4. Hand colour. The moved-before pixels next to the object that pass the generic skin rule
+   `min_shift_px` off the camera's motion), a pixel moves with the group when frame f sampled
+   through the group's similarity explains it better, by `layer_margin` grey levels, than frame
+   f sampled through the camera homography. Of those, the textured ones unchanged since
+   `back_gap` frames earlier and since the first frame are the object (it was at rest); the
+   others moved before the onset and are "carried": the hand, a held tool.
+4. Hand colour. The carried pixels near the object that pass the generic skin rule
    (`vision.contact.skin_mask`) give the hand's colour: a robust YCrCb median and spread.
 5. Hands, every frame. Skin-coloured walls, wood and fur pass any fixed skin rule, so a hand is
-   what is hand-coloured AND differs, camera-aligned, from both the first and the last frame of
-   the clip (the hand moves during the clip; the background does not). Connected components,
-   at most `offline_max_hands`, boxed; side by the box centre's x; score from the component's
-   area and solidity. Without an onset the generic skin rule stands in for the hand colour.
-6. Object, every frame. Objects that never move are invisible to motion; before the onset the
+   what is hand-coloured AND either differs, camera-aligned, from both the first and the last
+   frame of the clip (the hand moves during the clip, the background does not) or is carried
+   (from `contact_lead` frames before the onset on); the moving object's own pixels never are.
+   Connected components, at most `offline_max_hands`, boxed; side by the box centre's x; score
+   from the component's area and solidity. Without an onset the generic skin rule stands in for
+   the hand colour.
+6. Object, every frame. An object that never moves is invisible to motion. Before the onset the
    object rests in the world, so its box at the onset is carried back to every earlier frame
    through the camera homography; after the onset it follows the group's similarity.
-7. Contact. A hand whose box touches the object box at a frame from `contact_lead` frames
-   before the onset on is "portable", with offset = object centre - hand centre; other hands
-   are "none".
+7. Contact. From `contact_lead` frames before the onset on, a hand whose box touches the
+   object box or holds carried pixels (a hand moving the object through a tool does not touch
+   it) is "portable", with offset = object centre - hand centre; other hands are "none".
 
-No onset (nothing started to move in the clip) means hands only, no objects. A single frame
-gives hands by the skin rule alone. Degenerate links (too few tracks, a textureless scene) fall
-back to the identity homography for that link.
+No onset (nothing in the clip starts to move) gives hands only, no objects; a single frame
+gives hands by the skin rule alone. A link with too few tracks (a textureless wall) is the
+identity. On the synthetic clips the figures are in benchmarks/offline_detector.py's output.
 """
 
 from __future__ import annotations
@@ -47,9 +50,12 @@ from typing import Callable, Sequence
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ..types import Box, DetObject, FrameDetections, Hand
 from ..vision.contact import skin_mask
+from ..vision.homography import project_points
 from .registry import register
 
 log = logging.getLogger(__name__)
@@ -79,6 +85,7 @@ class OfflineParams:
     group_radius_px: float = 20.0  # tracks of one group lie within this of a neighbour
     min_group: int = 3  # tracks in the seed group
     group_ransac_px: float = 1.0
+    group_check_gap: int = 4  # a group's rigidity is checked this many frames after it changes
     # layers at the onset
     min_shift_px: float = 3.0  # the layer test's frame f: the group moved this far off the camera
     max_gap: int = 6  # ... but at most this many frames after the onset
@@ -86,12 +93,14 @@ class OfflineParams:
     layer_margin: float = 4.0  # grey levels by which the group motion must explain a pixel better
     changed_level: float = 6.0  # a pixel changed since an earlier frame when it differs this much
     blur_sigma: float = 1.0
+    hand_margin_px: int = 1  # object pixels this close to carried ones are left out
+    texture_level: float = 8.0  # Sobel gradient magnitude of an object pixel (blurred grey levels)
     # hands
     foreground_level: float = 10.0  # differs from the first / last frame by this much
     colour_k: float = 3.0  # hand colour: within colour_k robust sigmas on each YCrCb channel
     colour_floor: tuple[float, float, float] = (12.0, 3.0, 3.0)  # min sigma of Y, Cr, Cb
     min_colour_seeds: int = 10
-    seed_reach_px: int = 12  # hand colour seeds lie within this of the object
+    seed_reach_px: int = 40  # hand colour seeds lie within this of the object (about a hand length)
     hand_reach_px: int = 20  # the onset's seed group lies within this of a moving pixel (hand, tool)
     min_hand_share: float = 0.0012  # smallest hand component, share of the frame
     second_hand_share: float = 0.5  # a second hand must be at least this x the first one
@@ -121,23 +130,13 @@ class CameraTracks:
         for k in range(self.points.shape[0]):
             alive = ~np.isnan(self.points[k, :, 0])
             if alive.any():
-                out[k, alive] = apply_h(self.to_first[k], self.points[k, alive])
+                out[k, alive] = project_points(self.to_first[k], self.points[k, alive])
         return out
-
-
-def apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """(3, 3) homography applied to (N, 2) points -> (N, 2)."""
-    q = np.c_[pts, np.ones(len(pts))] @ H.T
-    return q[:, :2] / q[:, 2:]
 
 
 def apply_a(A: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(2, 3) affine applied to (N, 2) points -> (N, 2)."""
     return pts @ A[:, :2].T + A[:, 2]
-
-
-def _compose_a(second: np.ndarray, first: np.ndarray) -> np.ndarray:  # (2, 3) o (2, 3)
-    return (np.vstack([second, [0, 0, 1]]) @ np.vstack([first, [0, 0, 1]]))[:2]
 
 
 def track_camera(grays: Sequence[np.ndarray], p: OfflineParams) -> CameraTracks:
@@ -238,23 +237,9 @@ def _similarity(a: np.ndarray, b: np.ndarray, thr: float) -> tuple[np.ndarray | 
 
 def _groups(points: np.ndarray, radius: float) -> list[np.ndarray]:
     """Single-linkage groups of (N, 2) points (neighbours within radius) -> index arrays."""
-    n = len(points)
     near = np.linalg.norm(points[:, None] - points[None], axis=2) < radius  # (N, N)
-    label = -np.ones(n, dtype=np.int64)
-    out = []
-    for i in range(n):
-        if label[i] >= 0:
-            continue
-        stack, members = [i], []
-        label[i] = len(out)
-        while stack:
-            j = stack.pop()
-            members.append(j)
-            for m in np.nonzero(near[j] & (label < 0))[0]:
-                label[m] = len(out)
-                stack.append(int(m))
-        out.append(np.array(sorted(members)))
-    return out
+    n, label = connected_components(csr_matrix(near), directed=False)
+    return [np.nonzero(label == j)[0] for j in range(n)]
 
 
 def find_onset(tracks: CameraTracks, p: OfflineParams,
@@ -272,7 +257,7 @@ def find_onset(tracks: CameraTracks, p: OfflineParams,
             continue
         for grp in _groups(pts[k, ids], p.group_radius_px):
             sub = ids[grp]
-            f = next((j for j in range(min(T - 1, k + 4), k, -1)
+            f = next((j for j in range(min(T - 1, k + p.group_check_gap), k, -1)
                       if (~np.isnan(pts[j, sub, 0])).sum() >= p.min_group), None)
             if f is None:
                 continue
@@ -344,7 +329,7 @@ def onset_layers(onset: Onset, tracks: CameraTracks, blurred: Sequence[np.ndarra
         if k > o + p.max_gap:
             break
         f = k
-        cam = apply_h(tracks.between(o, k), seed_pts)
+        cam = project_points(tracks.between(o, k), seed_pts)
         if np.median(np.linalg.norm(apply_a(onset.motions[k], seed_pts) - cam, axis=1)) >= p.min_shift_px:
             break
     img = blurred[o]
@@ -356,7 +341,17 @@ def onset_layers(onset: Onset, tracks: CameraTracks, blurred: Sequence[np.ndarra
     if o >= p.ref_min_gap:
         at_rest &= _residual(img, _sample_h(blurred[0], tracks.between(o, 0))) < p.changed_level
     h, w = rigid.shape
-    obj = cv2.morphologyEx((rigid & at_rest).astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    # a smooth patch is explained by any motion, so only textured pixels vote for the object
+    # (a smooth background that a moving hand covers later would pass otherwise)
+    gray = img.mean(axis=2)
+    grad = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0), cv2.Sobel(gray, cv2.CV_32F, 0, 1))
+    textured = grad > p.texture_level
+    carried = cv2.morphologyEx((rigid & ~at_rest).astype(np.uint8), cv2.MORPH_OPEN,
+                               np.ones((2, 2), np.uint8)).astype(bool)
+    # pixels next to carried ones are the hand's (fingers over a similar colour look at rest)
+    by_hand = cv2.dilate(carried.astype(np.uint8), np.ones((2 * p.hand_margin_px + 1,) * 2, np.uint8)) > 0
+    obj = cv2.morphologyEx((rigid & at_rest & textured & ~by_hand).astype(np.uint8), cv2.MORPH_OPEN,
+                           np.ones((2, 2), np.uint8))
     n, lab, _, _ = cv2.connectedComponentsWithStats(obj)
     xy = np.clip(np.round(seed_pts).astype(np.int64), 0, [w - 1, h - 1])
     votes = np.bincount(lab[xy[:, 1], xy[:, 0]], minlength=n)
@@ -364,12 +359,9 @@ def onset_layers(onset: Onset, tracks: CameraTracks, blurred: Sequence[np.ndarra
     if votes.sum() == 0:
         return None
     object_mask = (votes >= max(1, 0.1 * votes.sum()))[lab]
-    for x, y in xy:  # the seed tracks are on the object even where the layer test is undecided
-        object_mask[y, x] = True
-    carried = cv2.morphologyEx((rigid & ~at_rest).astype(np.uint8), cv2.MORPH_OPEN,
-                               np.ones((2, 2), np.uint8)).astype(bool)
-    # hand colour seeds: carried skin-coloured pixels within seed_reach_px of the object (the
-    # hand touches it; the forearm, a sleeve that may pass the skin rule, is farther)
+    # hand colour seeds: carried skin-coloured pixels within about a hand length of the object
+    # (the hand, or the hand holding the tool that touches it; the forearm, whose sleeve may
+    # pass the skin rule, lies farther)
     reach = 2 * p.seed_reach_px + 1
     near = cv2.dilate(object_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (reach, reach)))
     hand_seeds = carried & skin_mask(small[o]) & (near > 0)
@@ -428,14 +420,15 @@ class OfflineDetector:
             return []
         shape = frames[0].shape
         for f in frames:
-            if f.shape != shape or f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3:
+            if f.ndim != 3 or f.shape[2] != 3 or f.shape != shape or f.dtype != np.uint8:
                 raise ValueError(f"frames must share one (H, W, 3) uint8 shape, got {f.shape} {f.dtype}")
         H, W = shape[:2]
         p = self.p
         s = self.scale
         size = (max(8, int(round(W * s))), max(8, int(round(H * s))))
         sx, sy = W / size[0], H / size[1]  # analysis px -> frame px
-        small = [cv2.resize(f, size, interpolation=cv2.INTER_AREA) if size != (W, H) else f for f in frames]
+        small = [cv2.resize(f, size, interpolation=cv2.INTER_AREA) if size != (W, H) else np.ascontiguousarray(f)
+                 for f in frames]
         ycc = [cv2.cvtColor(f, cv2.COLOR_RGB2YCrCb) for f in small]
         T = len(frames)
         if T < 2:
@@ -572,7 +565,7 @@ def object_boxes(onset: Onset, layers: Layers, tracks: CameraTracks) -> list[np.
     last = None
     for k in range(tracks.points.shape[0]):
         if k <= o:
-            q = apply_h(tracks.between(o, k), box_corners)
+            q = project_points(tracks.between(o, k), box_corners)
         else:
             A = onset.motions.get(k, last)
             last = A

@@ -3,32 +3,53 @@
 Backends (config `detect.backend`):
 - "file": the source's detections file for the video (local JSONL, EPIC pickles), scaled from
   the video's native pixels to the sampled frame size;
-- "auto": "file" when the source has a detections file for the video, else the clip fails
-  with `no_detections` naming what is missing.
+- "offline": backends/offline_detector.py on the clip's sampled frames (hands by colour and
+  motion, the object by the motion the camera does not explain; no model, no file);
+- any other registered detector backend (e.g. "doh"), built from this config section and run
+  on the clip's sampled frames;
+- "auto": "file" when the source has a detections file for the video, else "offline".
 """
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 from ..backends.detections_formats import load_detections
 from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
+from ..backends.registry import BackendUnavailable, UnknownBackend, create_from_config
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
 from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
+FILE = "file"
+AUTO_FALLBACK = "offline"  # what "auto" runs for a video without a detections file
+
 
 class DetectStage:
     name = "detect"
-    version = "1"
+    version = "2"
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.detect
         self._video: str | None = None
         self._dets: Mapping[int, FrameDetections] = {}
+        self._detectors: dict[str, Any] = {}  # backend name -> built detector (built once)
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
+
+    def _backend(self, ref: ClipRef) -> str:
+        if self.cfg.backend == "auto":
+            return FILE if ref.detections_path is not None else AUTO_FALLBACK
+        return self.cfg.backend
+
+    def _detector(self, name: str) -> Any:
+        if name not in self._detectors:
+            try:
+                self._detectors[name] = create_from_config("detector", self.cfg, name=name)
+            except (UnknownBackend, BackendUnavailable) as e:
+                raise ClipError("bad_backend", f"detect.backend {name!r}: {e}") from None
+        return self._detectors[name]
 
     def _video_dets(self, ref: ClipRef, native: tuple[int, int] | None) -> Mapping[int, FrameDetections]:
         if ref.detections_path is None:
@@ -40,9 +61,7 @@ class DetectStage:
             self._video = ref.detections_path
         return self._dets
 
-    def process(self, state: ClipState) -> ClipState:
-        if self.cfg.backend not in ("auto", "file"):
-            raise ClipError("bad_backend", f"detect.backend {self.cfg.backend!r} is not available")
+    def _file_detections(self, state: ClipState) -> list[FrameDetections]:
         dets = self._video_dets(state.ref, state.native_size)
         w, h = state.image_size
         nw, nh = state.native_size or (w, h)
@@ -53,16 +72,27 @@ class DetectStage:
         else:
             frame_dets = detections_for_times(dets, state.frame_times, ref.detections_fps,
                                               ref.detections_frame_base)
-        state.detections = [scale_detections(d, sx, sy) for d in frame_dets]
+        return [scale_detections(d, sx, sy) for d in frame_dets]
+
+    def process(self, state: ClipState) -> ClipState:
+        backend = self._backend(state.ref)
+        if backend == FILE:
+            state.detections = self._file_detections(state)
+        else:
+            dets = list(self._detector(backend).detect(state.frames, state.frame_indices))
+            if len(dets) != len(state.frames):
+                raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "
+                                f"of detections for {len(state.frames)} frames")
+            state.detections = dets
         pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
                                 self.cfg.object_threshold, require_touch=state.interaction != "tool")
         if pair is None or pair.obj is None:
             raise ClipError("no_contact", f"no hand in contact with a detected object in F_inter "
-                            f"(frame {state.frame_indices[state.i_inter]})")
+                            f"(frame {state.frame_indices[state.i_inter]}, detections: {backend})")
         state.hand_box, state.object_box = pair.hand.box, pair.obj.box
         if state.interaction == "tool":
             tool = held_tool(state.detections[state.i_inter], pair, self.cfg.object_threshold)
             state.tool_box = None if tool is None else tool.box
-        state.quality["detect_source"] = "file"
+        state.quality["detect_source"] = backend
         state.quality["hand_side"] = pair.hand.side
         return state
