@@ -13,7 +13,19 @@ Format: JSONL, one object per clip, UTF-8 (`write_annotations` / `read_annotatio
      "interaction": "hand" | "tool", "tool": "knife" | null,
      "contact_points": [[x, y], ...],                 # five in the paper
      "trajectory": {"t": [0.0, 0.25, ...], "points": [[x, y], ...]},
-     "verb": "open", "narration": "open jar", "annotator": "a01"}  # optional
+     "verb": "open", "narration": "open jar", "annotator": "a01",     # optional
+     "annotated_at": "2025-03-01T10:22:31.123456+00:00", "tool_version": "0.1.0"}  # optional
+
+A clip the annotator passed over is a *skip record*: `{"format", "version", "clip_id",
+"skipped": true}` plus the optional `annotator`, `annotated_at`, `tool_version` and `reason`; it
+holds no points and is never gold (`read_annotations` leaves it out, `read_entries` returns it as
+a `Skip`).
+
+Corrections (`textaff annotate` appends, it never rewrites): a clip_id may appear on several
+lines when every one of them carries an `annotated_at` (ISO 8601 with a UTC offset) and no two
+are equal; the record with the latest `annotated_at` is the clip's record, whatever the line order
+(so files of several annotators can be concatenated). A repeated clip_id without those times
+is refused, as before.
 
 Coordinates are pixels (x right, y down, pixel centres at integers) of the image named by
 `image`. Version 1 only knows "obs": the F_obs frame the tuple stores, so that gold and tuples
@@ -45,6 +57,7 @@ import dataclasses
 import json
 import logging
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -67,13 +80,19 @@ __all__ = [
     "Annotation",
     "AnnotationConfig",
     "AnnotationError",
+    "Entry",
     "GoldLabel",
+    "Skip",
     "annotation_from_record",
     "annotation_to_record",
     "annotations_from_ground_truth",
     "convert_annotation",
     "convert_annotations",
+    "entry_from_record",
+    "entry_to_record",
+    "parse_annotated_at",
     "read_annotations",
+    "read_entries",
     "write_annotations",
 ]
 
@@ -104,11 +123,27 @@ class Annotation:
     verb: str | None = None
     narration: str | None = None
     annotator: str | None = None
+    annotated_at: str | None = None  # ISO 8601 with UTC offset (parse_annotated_at)
+    tool_version: str | None = None  # version of the tool that wrote the record
 
     @property
     def size(self) -> tuple[int, int]:
         """(width, height) of the annotated image."""
         return (self.width, self.height)
+
+
+@dataclass(frozen=True)
+class Skip:
+    """A clip the annotator passed over: seen, not gold."""
+
+    clip_id: str
+    annotator: str | None = None
+    annotated_at: str | None = None
+    tool_version: str | None = None
+    reason: str | None = None
+
+
+Entry = Annotation | Skip  # one line of an annotation file
 
 
 @dataclass(frozen=True)
@@ -165,8 +200,18 @@ def _opt_str(rec: dict[str, Any], key: str) -> str | None:
     return v
 
 
-def annotation_from_record(rec: dict[str, Any]) -> Annotation:
-    """Validate one JSON object of the format and build an Annotation (AnnotationError if bad)."""
+def parse_annotated_at(value: str) -> datetime:
+    """An `annotated_at` string -> aware datetime (AnnotationError unless ISO 8601 with an offset)."""
+    try:
+        t = datetime.fromisoformat(value)
+    except (TypeError, ValueError):
+        raise AnnotationError(f"annotated_at {value!r} is not an ISO 8601 time") from None
+    if t.tzinfo is None:
+        raise AnnotationError(f"annotated_at {value!r} has no UTC offset")
+    return t
+
+
+def _check_header(rec: Any) -> None:
     if not isinstance(rec, dict):
         raise AnnotationError(f"expected a JSON object, got {type(rec).__name__}")
     fmt = rec.get("format", ANNOTATION_FORMAT)
@@ -175,6 +220,21 @@ def annotation_from_record(rec: dict[str, Any]) -> Annotation:
     version = rec.get("version", ANNOTATION_VERSION)
     if version != ANNOTATION_VERSION:
         raise AnnotationError(f"version {version!r} is not supported (this reader knows {ANNOTATION_VERSION})")
+
+
+def _provenance(rec: dict[str, Any]) -> dict[str, str | None]:
+    """annotator / annotated_at / tool_version of a record (validated)."""
+    out = {k: _opt_str(rec, k) for k in ("annotator", "annotated_at", "tool_version")}
+    if out["annotated_at"] is not None:
+        parse_annotated_at(out["annotated_at"])
+    return out
+
+
+def annotation_from_record(rec: dict[str, Any]) -> Annotation:
+    """Validate one JSON object of the format and build an Annotation (AnnotationError if bad)."""
+    _check_header(rec)
+    if rec.get("skipped", False) is not False:
+        raise AnnotationError(f"{rec.get('clip_id')!r}: a skip record holds no annotation")
     for key in ("clip_id", "width", "height", "interaction", "contact_points", "trajectory"):
         if key not in rec:
             raise AnnotationError(f"missing key {key!r}")
@@ -209,8 +269,34 @@ def annotation_from_record(rec: dict[str, Any]) -> Annotation:
     return Annotation(
         clip_id=clip_id, width=int(w), height=int(h), interaction=interaction, tool=_opt_str(rec, "tool"),
         contact_points=contact, trajectory_t=t, trajectory_points=pts, image=image,
-        verb=_opt_str(rec, "verb"), narration=_opt_str(rec, "narration"), annotator=_opt_str(rec, "annotator"),
+        verb=_opt_str(rec, "verb"), narration=_opt_str(rec, "narration"), **_provenance(rec),
     )
+
+
+def entry_from_record(rec: dict[str, Any]) -> Entry:
+    """One line of an annotation file: a Skip when `"skipped": true`, else an Annotation."""
+    _check_header(rec)
+    skipped = rec.get("skipped", False)
+    if not isinstance(skipped, bool):
+        raise AnnotationError(f"skipped must be true or false, got {skipped!r}")
+    if not skipped:
+        return annotation_from_record(rec)
+    clip_id = rec.get("clip_id")
+    if not isinstance(clip_id, str) or not clip_id:
+        raise AnnotationError("clip_id must be a non-empty string")
+    return Skip(clip_id=clip_id, reason=_opt_str(rec, "reason"), **_provenance(rec))
+
+
+def entry_to_record(e: Entry) -> dict[str, Any]:
+    """The JSON object of one line (inverse of entry_from_record)."""
+    if isinstance(e, Annotation):
+        return annotation_to_record(e)
+    rec: dict[str, Any] = {"format": ANNOTATION_FORMAT, "version": ANNOTATION_VERSION, "clip_id": e.clip_id,
+                           "skipped": True}
+    for key in ("annotator", "annotated_at", "tool_version", "reason"):
+        if getattr(e, key) is not None:
+            rec[key] = getattr(e, key)
+    return rec
 
 
 def annotation_to_record(a: Annotation) -> dict[str, Any]:
@@ -230,17 +316,18 @@ def annotation_to_record(a: Annotation) -> dict[str, Any]:
             "points": np.asarray(a.trajectory_points, dtype=np.float64).reshape(-1, 2).tolist(),
         },
     }
-    for key in ("verb", "narration", "annotator"):
+    for key in ("verb", "narration", "annotator", "annotated_at", "tool_version"):
         if getattr(a, key) is not None:
             rec[key] = getattr(a, key)
     return rec
 
 
-def read_annotations(path: str | Path) -> list[Annotation]:
-    """All records of a JSONL annotation file, in file order. Blank lines are skipped; a malformed
-    record or a repeated clip_id raises AnnotationError naming the line."""
-    out: list[Annotation] = []
-    seen: dict[str, int] = {}
+def read_entries(path: str | Path) -> list[Entry]:
+    """The record of every clip of a JSONL annotation file (annotations and skips), in the order
+    of the lines that hold them, after corrections are resolved (module docstring). Blank lines
+    are skipped; a malformed record, or a repeated clip_id that is not a timed correction, raises
+    AnnotationError naming the line."""
+    best: dict[str, tuple[int, Entry, datetime | None]] = {}  # clip_id -> (line, entry, time)
     with open(path, encoding="utf-8") as f:
         for lineno, line in enumerate(f, start=1):
             if not line.strip():
@@ -250,15 +337,26 @@ def read_annotations(path: str | Path) -> list[Annotation]:
             except json.JSONDecodeError as e:
                 raise AnnotationError(f"{path}:{lineno}: not JSON ({e.msg})") from None
             try:
-                ann = annotation_from_record(rec)
+                entry = entry_from_record(rec)
             except AnnotationError as e:
                 raise AnnotationError(f"{path}:{lineno}: {e}") from None
-            if ann.clip_id in seen:
-                raise AnnotationError(f"{path}:{lineno}: clip_id {ann.clip_id!r} already annotated on "
-                                      f"line {seen[ann.clip_id]}")
-            seen[ann.clip_id] = lineno
-            out.append(ann)
-    return out
+            t = parse_annotated_at(entry.annotated_at) if entry.annotated_at is not None else None
+            prev = best.get(entry.clip_id)
+            if prev is None:
+                best[entry.clip_id] = (lineno, entry, t)
+                continue
+            if t is None or prev[2] is None or t == prev[2]:
+                raise AnnotationError(
+                    f"{path}:{lineno}: clip_id {entry.clip_id!r} already annotated on line {prev[0]} (a "
+                    f"correction needs an annotated_at on both records, and a different one)")
+            if t > prev[2]:
+                best[entry.clip_id] = (lineno, entry, t)
+    return [e for _, e, _ in sorted(best.values(), key=lambda v: v[0])]
+
+
+def read_annotations(path: str | Path) -> list[Annotation]:
+    """The gold records of a JSONL annotation file: `read_entries` without the skipped clips."""
+    return [e for e in read_entries(path) if isinstance(e, Annotation)]
 
 
 def write_annotations(annotations: Iterable[Annotation], path: str | Path) -> Path:
