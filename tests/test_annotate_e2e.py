@@ -7,7 +7,7 @@ the synthetic clip's TRUE contact pixels (from ground_truth.jsonl) and its true 
 the times the page's scrubber reports; so what must come back in the JSONL is known without the
 app's code: the clicked pixels, within a pixel of click rounding. Also exercised: undo (z), drag
 to move, the mode and interaction shortcuts, the tool's name, the converted preview gating the
-save, reload -> the next clip. The page screenshot goes to docs/annotate.png.
+save, reload -> the next clip. The page screenshot goes to tests/_artifacts/annotate.png (docs/annotate.png is a copy).
 
 Also here, since it needs the built run: the run folder's clip access agrees with decoding the
 same clips from the source.
@@ -32,7 +32,7 @@ from textaff_pipeline.vision.curve import CurveParams, curve_points
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"
-SCREENSHOT = ROOT / "docs" / "annotate.png"
+SCREENSHOT = ROOT / "tests" / "_artifacts" / "annotate.png"  # docs/annotate.png is a copy of it
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 TIMEOUT_S = 30
