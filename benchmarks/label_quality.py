@@ -150,6 +150,7 @@ def main() -> None:
         t0 = time.perf_counter()
         write_layout(root, n_clips=args.clips, seed=args.seed, layout="local")
         print(f"generated {args.clips} synthetic clips in {time.perf_counter() - t0:.1f}s -> {root}")
+    args.out.mkdir(parents=True, exist_ok=True)
     gts = {g["clip_id"]: g for g in read_ground_truth(root)}
     variants = {k: VARIANTS[k] for k in args.variants.split(",") if k}
     for spec in args.variant:
