@@ -24,3 +24,14 @@ def test_unknown_keys_are_errors(tmp_path):
         load_config(p)
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "missing.yaml")
+
+
+def test_shipped_presets_load_and_default_is_the_defaults():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    presets = sorted(root.glob("*.yaml"))
+    assert (root / "default.yaml") in presets
+    assert load_config(root / "default.yaml") == RunConfig()  # the file documents the real defaults
+    for p in presets:
+        load_config(p)  # every preset names only known keys

@@ -61,10 +61,11 @@ def _executor(kind: Optional[str], config: Optional[Path], sets: list[str], retr
         raise  # unreachable
 
 
-def _run_units(ex: Any, ecfg: Any, run_dir: Path, units: list, on_clip: Any) -> tuple[list, dict]:
+def _run_units(ex: Any, ecfg: Any, run_dir: Path, units: list, on_clip: Any,
+               pass_name: str = "all") -> tuple[list, dict]:
     from .executors.base import run_with_retries
 
-    return run_with_retries(ex, run_dir, units, on_clip=on_clip, retries=ecfg.retries)
+    return run_with_retries(ex, run_dir, units, on_clip=on_clip, retries=ecfg.retries, pass_name=pass_name)
 
 
 @app.command()
@@ -87,22 +88,27 @@ def build(
     shard_size: Optional[int] = typer.Option(None, "--shard-size", help="Clips per shard."),
     split: Optional[str] = typer.Option(None, "--split", help="epic: train | validation | all."),
     times: Optional[str] = typer.Option(None, "--times", help="ego4d: start-end | critical."),
+    pass_: str = typer.Option("all", "--pass", help="all (every stage) | cpu (the stages before the first "
+                              "one that needs a GPU; saves their state) | gpu (the rest, from that state)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """Build (or resume) a run: only units without a done marker are run."""
+    """Build (or resume) a run: only units without a done marker (for --pass cpu: without a cpu
+    pass marker either) are run."""
     _setup_logging(verbose)
     from tqdm import tqdm
 
     from .build import BuildSpec, RunMismatch, open_run
     from .config import ConfigError, load_config
     from .io.debug import DebugPolicy
+    from .passes import PassError, check_pass_name, describe_pass, pending_for
     from .runner import write_debug_policy
     from .sources.base import SourceError
-    from .state import pending_units, run_status
+    from .state import run_status
 
     try:
         policy = DebugPolicy.parse(debug)
-    except ValueError as e:
+        check_pass_name(pass_)
+    except (ValueError, PassError) as e:
         _fail(str(e))
     ex, ecfg = _executor(executor, executor_config, exec_set, retries, workers)
     overrides = _parse_sets(set_)
@@ -123,16 +129,17 @@ def build(
     except (RunMismatch, SourceError, KeyError, FileNotFoundError) as e:
         _fail(str(e).strip("'\""))
     write_debug_policy(layout, policy)
-    pending = pending_units(layout, chash)
+    pending = pending_for(layout, cfg, chash, pass_)
     st = run_status(layout, chash)
     todo = st.clips_total - st.clips_ok - st.clips_failed
     typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
-               f"{len(pending)} unit(s) pending")
+               f"{len(pending)} unit(s) pending" + ("" if pass_ == "all" else f"; {describe_pass(cfg, pass_)}"))
     with tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
-        results, problems = _run_units(ex, ecfg, layout.root, pending, lambda cid, ok: bar.update(1))
+        results, problems = _run_units(ex, ecfg, layout.root, pending, lambda cid, ok: bar.update(1), pass_)
     st = run_status(layout, chash)
+    wait_gpu = f"; {len(st.units_pending_gpu)} unit(s) wait for their gpu pass" if st.units_pending_gpu else ""
     typer.echo(f"done: {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
-               f"({st.shards_done}/{st.shards_total} shards)")
+               f"({st.shards_done}/{st.shards_total} shards){wait_gpu}")
     for unit, why in sorted(problems.items()):
         typer.echo(f"unit {unit} did not finish: {why}", err=True)
     if problems:
@@ -157,6 +164,7 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         "run": str(run), "config_hash": chash,
         "shards": {"total": st.shards_total, "done": st.shards_done,
                    "pending": len([u for u in st.units_pending if ".r" not in u])},
+        "pending_gpu": st.units_pending_gpu,
         "retry_units": {"done": len([u for u in st.units_done if ".r" in u]),
                         "pending": len([u for u in st.units_pending if ".r" in u])},
         "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
@@ -173,6 +181,9 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
     typer.echo(f"shards: {doc['shards']['done']}/{doc['shards']['total']} done, "
                f"{doc['shards']['pending']} pending; retry passes: {doc['retry_units']['done']} done, "
                f"{doc['retry_units']['pending']} pending")
+    if st.units_pending_gpu:
+        typer.echo(f"pending-gpu: {len(st.units_pending_gpu)} unit(s) have their cpu pass done, "
+                   "waiting for --pass gpu")
     typer.echo(f"clips:  {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
                f"of {st.clips_total}")
     for k, v in sorted(st.failed_by_stage.items()):

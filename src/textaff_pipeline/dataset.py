@@ -53,6 +53,7 @@ from torch.utils.data import Dataset, IterableDataset, default_collate, get_work
 from .io.layout import RunLayout
 from .io.parquet import decode_heatmap, decode_image
 from .runner import load_run_config
+from .state import done_units
 from .vision.curve import CurveParams
 from .vision.encoding import encode
 
@@ -80,7 +81,7 @@ def done_shards(run_dir: str | Path) -> list[Path]:
     layout = RunLayout(Path(run_dir))
     if not layout.done_dir.is_dir():
         raise FileNotFoundError(f"{run_dir} is not a run folder (no done/)")
-    return [layout.shard(p.stem) for p in sorted(layout.done_dir.glob("*.json"))]
+    return [layout.shard(unit) for unit in done_units(layout)]
 
 
 def split_of(video_id: str, fractions: Mapping[str, float] = DEFAULT_SPLITS, seed: int = 0) -> str:

@@ -52,7 +52,7 @@ from .io.layout import RunLayout
 from .io.parquet import TUPLE_SCHEMA, decode_heatmap, encode_heatmap
 from .metrics import MetricInputError, heatmap_scores, trajectory_scores_batch
 from .runner import clip_seed, load_run_config
-from .state import read_tuples
+from .state import done_units, read_tuples
 from .types import ErrorRecord
 from .vision.curve import CurveParams, curve_points
 
@@ -180,7 +180,7 @@ def load_predictions(path: str | Path) -> pa.Table:
     files ignored, as pyarrow does)."""
     p = Path(path)
     if _is_run(p):
-        shards = [RunLayout(p).shard(d.stem) for d in sorted(RunLayout(p).done_dir.glob("*.json"))]
+        shards = [RunLayout(p).shard(unit) for unit in done_units(RunLayout(p))]
         names = pq.read_schema(shards[0]).names if shards else list(TUPLE_SCHEMA.names)
     elif p.is_dir():
         dset = pads.dataset(p, format="parquet")

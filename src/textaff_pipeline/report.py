@@ -40,7 +40,7 @@ from .io.atomic import write_bytes, write_text
 from .io.debug import fitted_curve, NUMBERS_FILE
 from .io.layout import RunLayout
 from .io.parquet import decode_heatmap, decode_image
-from .state import latest_outcomes, read_tuples, run_status
+from .state import done_units, latest_outcomes, read_tuples, run_status
 
 log = logging.getLogger(__name__)
 
@@ -291,7 +291,7 @@ def _thumb_rows(layout: RunLayout, clip_ids: set[str]) -> list[dict[str, Any]]:
 
     if not clip_ids:
         return []
-    shards = [layout.shard(p.stem) for p in sorted(layout.done_dir.glob("*.json"))]
+    shards = [layout.shard(unit) for unit in done_units(layout)]
     dset = ds.dataset([str(p) for p in shards if p.is_file()], format="parquet")
     flt = pc.field("clip_id").isin(sorted(clip_ids))
     return dset.to_table(columns=_THUMB_COLUMNS, filter=flt).to_pylist()

@@ -3,12 +3,15 @@ failed, and the rows readers may see. Everything here is read from files, so any
 none) can be writing the run while `textaff status` looks at it.
 
 A *unit* is a shard (`00042`) or a retry pass of its failed clips (`00042.r1`). A unit is done
-iff `done/<unit>.json` exists with the run's config hash.
+iff `done/<unit>.json` exists with the run's config hash. A build split into passes (passes.py)
+also writes `done/<unit>.cpu.json` when a unit's cpu pass is finished: a pass marker, not a unit.
+Whatever lists done/ goes through `done_units`, which leaves pass markers out.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,10 +34,51 @@ class Unit:
 
     @classmethod
     def parse(cls, name: str) -> "Unit":
-        if ".r" in name:
-            s, a = name.split(".r", 1)
-            return cls(int(s), int(a))
-        return cls(int(name), 0)
+        """`00042` or `00042.r1`; anything else (a pass marker's stem `00042.cpu`) is no unit."""
+        m = _UNIT_NAME.match(name)
+        if m is None:
+            raise ValueError(f"not a unit name: {name!r} (expected e.g. 00042 or 00042.r1)")
+        return cls(int(m.group(1)), int(m.group(2) or 0))
+
+
+_UNIT_NAME = re.compile(r"^(\d+)(?:\.r(\d+))?$")
+CPU_PASS = "cpu"  # the one pass that leaves a marker of its own (passes.py)
+PASS_MARKERS = (CPU_PASS,)
+
+
+def is_unit_name(name: str) -> bool:
+    return _UNIT_NAME.match(name) is not None
+
+
+def done_units(layout: RunLayout) -> list[str]:
+    """Names of the units with a done marker (any config hash), sorted; pass markers
+    (`done/<unit>.cpu.json`) are left out. Every reader that lists done/ uses this."""
+    d = layout.done_dir
+    if not d.is_dir():
+        return []
+    return sorted(p.stem for p in d.glob("*.json") if is_unit_name(p.stem))
+
+
+def pass_marker_path(layout: RunLayout, unit_name: str, pass_name: str) -> Path:
+    """done/<unit>.<pass>.json: written last by a unit's cpu pass."""
+    if pass_name not in PASS_MARKERS:
+        raise ValueError(f"pass {pass_name!r} leaves no marker of its own (markers: {PASS_MARKERS})")
+    return layout.done_dir / f"{unit_name}.{pass_name}.json"
+
+
+def read_pass_marker(layout: RunLayout, unit_name: str, pass_name: str,
+                     config_hash: str | None = None) -> dict | None:
+    """The pass marker of a unit, or None (absent, unreadable, or of another config hash)."""
+    p = pass_marker_path(layout, unit_name, pass_name)
+    if not p.is_file():
+        return None
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if config_hash is not None and d.get("config_hash") != config_hash:
+        return None
+    return d
 
 
 def read_manifest(layout: RunLayout) -> dict[int, list[str]]:
@@ -73,7 +117,7 @@ def all_units(layout: RunLayout, manifest: dict[int, list[str]] | None = None) -
     units = [Unit(s, 0) for s in sorted(manifest)]
     rdir = layout.root / "retries"
     if rdir.is_dir():
-        units += sorted((Unit.parse(p.stem) for p in rdir.glob("*.json")),
+        units += sorted((Unit.parse(p.stem) for p in rdir.glob("*.json") if is_unit_name(p.stem)),
                         key=lambda u: (u.shard_id, u.attempt))
     return units
 
@@ -84,6 +128,7 @@ class RunStatus:
     units_done: list[str] = field(default_factory=list)
     units_pending: list[str] = field(default_factory=list)
     units_stale: list[str] = field(default_factory=list)  # done with another config hash
+    units_pending_gpu: list[str] = field(default_factory=list)  # pending, their cpu pass done
     clips_total: int = 0
     clips_ok: int = 0
     clips_failed: int = 0  # failed in their latest attempt
@@ -105,8 +150,28 @@ def is_done(layout: RunLayout, unit: Unit, config_hash: str) -> bool:
     return d is not None and d.get("config_hash") == config_hash
 
 
-def pending_units(layout: RunLayout, config_hash: str) -> list[Unit]:
-    return [u for u in all_units(layout) if not is_done(layout, u, config_hash)]
+def is_pass_done(layout: RunLayout, unit: Unit, config_hash: str, pass_name: str = "all") -> bool:
+    """Done for `pass_name`: "all" and "gpu" need the unit's done marker; "cpu" is done by
+    either the cpu marker or the done marker (a one-pass build did it all)."""
+    if is_done(layout, unit, config_hash):
+        return True
+    return pass_name == CPU_PASS and read_pass_marker(layout, unit.name, CPU_PASS, config_hash) is not None
+
+
+def pending_units(layout: RunLayout, config_hash: str, pass_name: str = "all") -> list[Unit]:
+    """Units without a done marker; for pass "cpu" those without the cpu marker either; for
+    pass "gpu" those with the cpu marker (the others are not ready for it). The names here
+    follow the markers; which one a `--pass` means for a config is passes.marker_pass."""
+    if pass_name not in ("all", CPU_PASS, "gpu"):
+        raise ValueError(f"unknown pass {pass_name!r}")
+    out = []
+    for u in all_units(layout):
+        if is_pass_done(layout, u, config_hash, pass_name):
+            continue
+        if pass_name == "gpu" and read_pass_marker(layout, u.name, CPU_PASS, config_hash) is None:
+            continue
+        out.append(u)
+    return out
 
 
 def latest_outcomes(layout: RunLayout, config_hash: str) -> tuple[dict[str, str], dict[str, dict]]:
@@ -136,6 +201,8 @@ def run_status(layout: RunLayout, config_hash: str) -> RunStatus:
         d = read_done(layout, unit.name)
         if d is None:
             st.units_pending.append(unit.name)
+            if read_pass_marker(layout, unit.name, CPU_PASS, config_hash) is not None:
+                st.units_pending_gpu.append(unit.name)
         elif d.get("config_hash") != config_hash:
             st.units_stale.append(unit.name)
         else:
@@ -179,8 +246,8 @@ def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Tab
     shards/), sorted by clip_id."""
     layout = RunLayout(Path(run_dir))
     tables = []
-    for p in sorted(layout.done_dir.glob("*.json")):
-        tables.append(pq.read_table(layout.shard(p.stem), columns=columns))
+    for unit in done_units(layout):
+        tables.append(pq.read_table(layout.shard(unit), columns=columns))
     if not tables:
         schema = TUPLE_SCHEMA if columns is None else pa.schema([TUPLE_SCHEMA.field(c) for c in columns])
         return schema.empty_table()
@@ -190,7 +257,7 @@ def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Tab
 
 def read_errors(run_dir: str | Path) -> pa.Table:
     layout = RunLayout(Path(run_dir))
-    tables = [pq.read_table(layout.errors(p.stem)) for p in sorted(layout.done_dir.glob("*.json"))]
+    tables = [pq.read_table(layout.errors(unit)) for unit in done_units(layout)]
     if not tables:
         return ERROR_SCHEMA.empty_table()
     return pa.concat_tables(tables).sort_by("clip_id")

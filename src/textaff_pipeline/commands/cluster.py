@@ -41,6 +41,9 @@ def register(app: typer.Typer) -> None:
         retries: Optional[int] = typer.Option(None, "--retries", help="Extra rounds over units that did not finish."),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Run a retry pass of the failed clips "
                                           "instead of the pending shards."),
+        pass_: str = typer.Option("all", "--pass", help="all | cpu (stages before the first GPU one) | gpu "
+                                  "(the rest, from the cpu pass's saved state); GPUs are asked for only where "
+                                  "the pass needs one."),
         dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be submitted; run nothing."),
         as_json: bool = typer.Option(False, "--json", help="Machine-readable summary."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
@@ -53,8 +56,9 @@ def register(app: typer.Typer) -> None:
         logging.getLogger().setLevel(logging.INFO)
         from ..executors.base import ExecutorConfigError, create_executor, load_executor_config, run_with_retries
         from ..io.layout import RunLayout
+        from ..passes import PassError, check_pass_name, describe_pass, pending_for
         from ..runner import load_run_config
-        from ..state import pending_units, plan_retry, run_status
+        from ..state import plan_retry, run_status
 
         layout = RunLayout(run)
         if not layout.manifest.is_file():
@@ -65,34 +69,35 @@ def register(app: typer.Typer) -> None:
         if retries is not None:
             overrides["retries"] = retries
         try:
+            check_pass_name(pass_)
             ecfg = load_executor_config(executor_config, overrides)
             ex = create_executor(ecfg)
-        except (ExecutorConfigError, RuntimeError) as e:
+        except (ExecutorConfigError, PassError, RuntimeError) as e:
             _fail(str(e))
-        _, chash = load_run_config(layout)
-        if retry_failed and not dry_run:
-            units = plan_retry(layout, chash)
-        else:
-            units = [u for u in pending_units(layout, chash) if (u.attempt > 0) == retry_failed]
+        cfg, chash = load_run_config(layout)
+        if retry_failed and not dry_run and pass_ in ("all", "cpu"):
+            plan_retry(layout, chash)  # freezes the retry units; their passes follow as for shards
+        units = [u for u in pending_for(layout, cfg, chash, pass_) if (u.attempt > 0) == retry_failed]
         if dry_run:
             plan = getattr(ex, "plan", None)
-            typer.echo(f"{len(units)} unit(s) pending; executor {ecfg.kind}")
+            typer.echo(f"{len(units)} unit(s) pending; executor {ecfg.kind}; {describe_pass(cfg, pass_)}")
             if plan is not None and units:
                 from ..executors.slurm import describe_plan
 
-                typer.echo(describe_plan(plan(layout.root, units)))
+                typer.echo(describe_plan(plan(layout.root, units, pass_)))
             return
         if not units:
-            typer.echo("nothing pending")
+            typer.echo("nothing pending" + ("" if pass_ == "all" else f" ({describe_pass(cfg, pass_)})"))
             return
         from tqdm import tqdm
 
         st = run_status(layout, chash)
         with tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
             results, problems = run_with_retries(ex, layout.root, units, on_clip=lambda cid, ok: bar.update(1),
-                                                 retries=ecfg.retries)
+                                                 retries=ecfg.retries, pass_name=pass_)
         st = run_status(layout, chash)
-        doc = {"executor": ecfg.kind, "units_run": len(units), "units_done": len(results), "problems": problems,
+        doc = {"executor": ecfg.kind, "pass": pass_, "units_run": len(units), "units_done": len(results),
+               "units_pending_gpu": st.units_pending_gpu, "problems": problems,
                "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
                          "pending": st.clips_pending}}
         if as_json:

@@ -7,9 +7,10 @@ each round which of the handed units are still not done, and re-runs those (not 
 launch is holding) up to `retries` more times.
 
 Also here: the executor settings (kept out of RunConfig, so they never enter the run's config
-hash: the same rows whichever executor writes them), the registry of executors by name, the
-resources each stage declares (GPU or not, derived from the configured backends) and the
-CPU / GPU passes a chain splits into.
+hash: the same rows whichever executor writes them), the registry of executors by name, and
+the resources a unit asks for in each pass. Which stages need a GPU and how a chain splits into a
+CPU and a GPU pass is planned in passes.py (re-exported here: Resources, stage_resources,
+plan_passes). Every executor forwards `pass_name` ("all" | "cpu" | "gpu") to `run_shard`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import importlib
-import inspect
 import json
 import logging
 import os
@@ -28,16 +28,17 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Protocol, Sequence, runtime_checkable
-from urllib.parse import urlparse
 
 import pyarrow.parquet as pq
 import yaml
 
-from ..config import RunConfig
 from ..io.atomic import write_json
 from ..io.layout import RunLayout
+# planned in passes.py; MODEL_STAGES, Pass, plan_passes and stage_resources are re-exported for callers of this module
+from ..passes import (ALL, CPU, MODEL_STAGES, Pass, Resources, check_pass_name, pass_done,  # noqa: F401
+                      pass_resources, plan_passes, saved_errors_path, saved_state_path, stage_resources)
 from ..runner import UnitBusy, UnitFailed, UnitResult, load_run_config, run_unit
-from ..state import Unit, is_done
+from ..state import Unit, pass_marker_path
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +64,12 @@ class ShardOutcome:
 
 
 def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
-              executor: str = "local") -> ShardOutcome:
+              executor: str = "local", pass_name: str = ALL) -> ShardOutcome:
     """The per-task function every executor calls, in whatever process it runs units in.
 
     It claims the unit (a non-blocking flock beside the runner's own), re-reads the run folder
-    under that claim — a unit done meanwhile is not run again — then calls `runner.run_unit`.
+    under that claim — a unit done meanwhile (for `pass_name`: a cpu pass is done by the cpu
+    marker) is not run again — then calls `runner.run_unit`.
     While it holds the unit it keeps `progress/<unit>.json` up to date (host, pid, executor,
     clips finished), which `read_progress` shows; the file is removed when the call returns.
     Only UnitBusy / UnitFailed / Exception become values: SystemExit (submitit's requeue on
@@ -75,11 +77,12 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
     layout = RunLayout(Path(run_dir))
     unit = Unit.parse(unit_name)
     try:
+        check_pass_name(pass_name)
         with _claim(layout, unit.name):
-            _, config_hash = load_run_config(layout)
-            if is_done(layout, unit, config_hash):
+            cfg, config_hash = load_run_config(layout)
+            if pass_done(layout, cfg, unit, config_hash, pass_name):
                 return ShardOutcome(unit.name, ALREADY_DONE)
-            progress = _ProgressWriter(layout, unit.name, executor)
+            progress = _ProgressWriter(layout, unit.name, executor, pass_name)
             progress.write()
 
             def tick(clip_id: str, ok: bool) -> None:
@@ -88,7 +91,7 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
                     on_clip(clip_id, ok)
 
             try:
-                res = run_unit(layout.root, unit.name, on_clip=tick)
+                res = run_unit(layout.root, unit.name, on_clip=tick, pass_name=pass_name)
             finally:
                 progress.remove()
             return ShardOutcome(unit.name, DONE, res)
@@ -134,14 +137,15 @@ class UnitProgress:
     updated_at: float
     clips_done: int
     clips_failed: int
+    pass_name: str = ALL  # "all" | "cpu" | "gpu"
 
 
 class _ProgressWriter:
-    def __init__(self, layout: RunLayout, unit: str, executor: str):
+    def __init__(self, layout: RunLayout, unit: str, executor: str, pass_name: str = ALL):
         self.path = progress_dir(layout) / f"{unit}.json"
         self.doc = {"unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
                     "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
-                    "clips_done": 0, "clips_failed": 0}
+                    "clips_done": 0, "clips_failed": 0, "pass_name": pass_name}
 
     def write(self) -> None:
         self.doc["updated_at"] = time.time()
@@ -175,7 +179,8 @@ def read_progress(run_dir: str | Path) -> list[UnitProgress]:
             continue
         try:
             doc = json.loads(p.read_text())
-            out.append(UnitProgress(**{f.name: doc[f.name] for f in dataclasses.fields(UnitProgress)}))
+            out.append(UnitProgress(**{f.name: doc[f.name] for f in dataclasses.fields(UnitProgress)
+                                       if f.name in doc or f.default is dataclasses.MISSING}))
         except (OSError, ValueError, KeyError, TypeError):
             continue  # removed or replaced while reading
     return out
@@ -191,7 +196,16 @@ def pid_alive(progress: UnitProgress) -> bool | None:
         return False
     except PermissionError:
         return True
-    return True
+    return not _zombie(progress.pid)
+
+
+def _zombie(pid: int) -> bool:
+    """A killed process its parent has not reaped yet still answers signal 0 (Linux /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rpartition(")")[2].split()[:1] == ["Z"]
 
 
 # ---- the contract -------------------------------------------------------------------------------
@@ -200,11 +214,11 @@ def pid_alive(progress: UnitProgress) -> bool | None:
 class Executor(Protocol):
     name: str
 
-    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
-            ) -> tuple[list[UnitResult], Problems]:
-        """Run `units` (each through `run_shard`). Returns the results of the units this call
-        finished, and {unit: why} for the ones it did not (busy, failed, died). A unit the run
-        folder already lists as done is in neither."""
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None,
+            pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+        """Run `pass_name` of `units` (each through `run_shard`). Returns the results of the units
+        this call finished, and {unit: why} for the ones it did not (busy, failed, died). A unit
+        the run folder already lists as done (for that pass) is in neither."""
         ...
 
 
@@ -220,25 +234,37 @@ def collect(outcomes: Sequence[ShardOutcome]) -> tuple[list[UnitResult], Problem
 
 
 def report_clips(run_dir: str | Path, unit_name: str, on_clip: Tick | None) -> None:
-    """For executors whose workers cannot call back: after a unit is done, tick its clips from
-    the files it wrote (good rows, then error rows)."""
+    """For executors whose workers cannot call back: after a unit (or its cpu pass) is done,
+    tick its clips from the files it wrote (good rows or saved states, then error rows)."""
     if on_clip is None:
         return
     layout = RunLayout(Path(run_dir))
-    if not layout.done(unit_name).is_file():
+    if layout.done(unit_name).is_file():
+        good, bad = layout.shard(unit_name), layout.errors(unit_name)
+    elif pass_marker_path(layout, unit_name, CPU).is_file():
+        good, bad = saved_state_path(layout, unit_name), saved_errors_path(layout, unit_name)
+    else:
         return
-    for cid in pq.read_table(layout.shard(unit_name), columns=["clip_id"]).column("clip_id").to_pylist():
+    for cid in pq.read_table(good, columns=["clip_id"]).column("clip_id").to_pylist():
         on_clip(cid, True)
-    for cid in pq.read_table(layout.errors(unit_name), columns=["clip_id"]).column("clip_id").to_pylist():
+    for cid in pq.read_table(bad, columns=["clip_id"]).column("clip_id").to_pylist():
         on_clip(cid, False)
 
 
 def run_with_retries(executor: Executor, run_dir: str | Path, units: Sequence[Unit],
-                     on_clip: Tick | None = None, retries: int = 0) -> tuple[list[UnitResult], Problems]:
-    """Run `units`, then up to `retries` more rounds over those of them that the run folder still
-    lists as not done, leaving out the ones another process holds (its launch owns them)."""
+                     on_clip: Tick | None = None, retries: int = 0,
+                     pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+    """Run `pass_name` of `units`, then up to `retries` more rounds over those of them that the
+    run folder still lists as not done for that pass, leaving out the ones another process holds
+    (its launch owns them)."""
     layout = RunLayout(Path(run_dir))
-    _, config_hash = load_run_config(layout)
+    cfg, config_hash = load_run_config(layout)
+    check_pass_name(pass_name)
+    kwargs = {} if pass_name == ALL else {"pass_name": pass_name}  # executors written before passes
+
+    def is_done(u: Unit) -> bool:
+        return pass_done(layout, cfg, u, config_hash, pass_name)
+
     results: list[UnitResult] = []
     problems: Problems = {}
     todo = list(units)
@@ -247,120 +273,26 @@ def run_with_retries(executor: Executor, run_dir: str | Path, units: Sequence[Un
             break
         if round_no:
             log.info("retry round %d: %d unit(s)", round_no, len(todo))
-        res, probs = executor.run(layout.root, todo, on_clip=on_clip)
+        res, probs = executor.run(layout.root, todo, on_clip=on_clip, **kwargs)
         results += res
         for r in res:
             problems.pop(r.unit, None)
         problems.update(probs)
         todo = [u for u in todo if u.name in probs and not probs[u.name].startswith(BUSY)
-                and not is_done(layout, u, config_hash)]
+                and not is_done(u)]
     for u in units:  # done by someone, meanwhile: not a problem of this launch
-        if u.name in problems and is_done(layout, u, config_hash):
+        if u.name in problems and is_done(u):
             problems.pop(u.name)
     return results, problems
 
 
-# ---- stage resources and passes ----------------------------------------------------------------
+# ---- stage resources and passes (planned in passes.py) ------------------------------------------
 
-@dataclass(frozen=True)
-class Resources:
-    """What one task asks of a scheduler."""
-
-    cpus: float = 1.0
-    gpus: float = 0.0
-
-    def merge(self, other: "Resources") -> "Resources":
-        return Resources(max(self.cpus, other.cpus), max(self.gpus, other.gpus))
-
-    @property
-    def needs_gpu(self) -> bool:
-        return self.gpus > 0
-
-
-# stage -> (backend registry kind, config section) for stages whose model comes from the
-# backend registry; classify is judged by where its server is (see _classify_needs_gpu)
-MODEL_STAGES: dict[str, tuple[str, str]] = {
-    "detect": ("detector", "detect"),
-    "contact": ("segmenter", "segment"),
-    "track": ("tracker", "track"),
-}
-
-
-def _backend_needs_gpu(kind: str, section: Any) -> bool:
-    """A backend runs on a GPU when its constructor names a `device` parameter and the configured
-    device is not the CPU. Backends outside the registry (e.g. detections read from files) and
-    ones that take no device (LK, the offline segmenter) need none."""
-    from ..backends.registry import UnknownBackend, registry
-
-    try:
-        factory = registry(kind).get(section.backend)
-    except UnknownBackend:
-        return False
-    device = str(getattr(section, "device", "cpu") or "cpu")
-    return "device" in inspect.signature(factory).parameters and not device.startswith("cpu")
-
-
-def _classify_needs_gpu(cfg: RunConfig) -> bool:
-    """An LLM served on the worker's own node (loopback base_url) shares that node's GPU."""
-    url = cfg.classify.base_url
-    if not url:
-        return False
-    host = (urlparse(url).hostname or "").lower()
-    return host in ("localhost", "::1") or host.startswith("127.")
-
-
-def stage_resources(cfg: RunConfig, stage_names: Sequence[str] | None = None) -> dict[str, Resources]:
-    """Resources each stage of the chain declares, from the configured backends."""
-    if stage_names is None:
-        from ..stages import build_stages
-
-        stage_names = [s.name for s in build_stages(cfg)]
-    out = {}
-    for name in stage_names:
-        gpu = False
-        if name in MODEL_STAGES:
-            kind, section = MODEL_STAGES[name]
-            gpu = _backend_needs_gpu(kind, getattr(cfg, section))
-        elif name == "classify":
-            gpu = _classify_needs_gpu(cfg)
-        out[name] = Resources(cpus=1.0, gpus=1.0 if gpu else 0.0)
-    return out
-
-
-@dataclass(frozen=True)
-class Pass:
-    name: str  # "all" | "cpu" | "gpu"
-    stages: tuple[str, ...]
-    resources: Resources
-
-
-def plan_passes(cfg: RunConfig, split: bool, stage_names: Sequence[str] | None = None) -> list[Pass]:
-    """The chain as one pass ("all", asking for a GPU when any stage needs one), or split at the
-    first GPU stage into a "cpu" pass (the stages before it) and a "gpu" pass (it and the rest)."""
-    res = stage_resources(cfg, stage_names)
-    names = list(res)
-
-    def merged(stages: Sequence[str]) -> Resources:
-        out = Resources()
-        for s in stages:
-            out = out.merge(res[s])
-        return out
-
-    if not split:
-        return [Pass("all", tuple(names), merged(names))]
-    first_gpu = next((i for i, n in enumerate(names) if res[n].needs_gpu), len(names))
-    passes = []
-    if first_gpu > 0:
-        passes.append(Pass("cpu", tuple(names[:first_gpu]), merged(names[:first_gpu])))
-    if first_gpu < len(names):
-        passes.append(Pass("gpu", tuple(names[first_gpu:]), merged(names[first_gpu:])))
-    return passes
-
-
-def run_resources(run_dir: str | Path) -> Resources:
-    """What one unit of this run asks for when the whole chain runs in one pass."""
+def run_resources(run_dir: str | Path, pass_name: str = ALL) -> Resources:
+    """What one unit of this run asks for in `pass_name` ("all": the whole chain, a GPU when any
+    stage needs one; "cpu" / "gpu": that pass of the split build)."""
     cfg, _ = load_run_config(RunLayout(Path(run_dir)))
-    return plan_passes(cfg, split=False)[0].resources
+    return pass_resources(cfg, pass_name)
 
 
 # ---- executor settings (never part of the run's config hash) --------------------------------------

@@ -16,24 +16,26 @@ from typing import Sequence
 
 from ..runner import UnitResult
 from ..state import Unit
-from .base import DIED, ExecutorConfig, Problems, ShardOutcome, Tick, collect, register_executor, run_shard
+from .base import ALL, DIED, ExecutorConfig, Problems, ShardOutcome, Tick, collect, register_executor, run_shard
 
 log = logging.getLogger(__name__)
 
 
-def _worker(run_dir: str, unit: str, q) -> ShardOutcome:
+def _worker(run_dir: str, unit: str, q, pass_name: str = ALL) -> ShardOutcome:
     def tick(clip_id: str, ok: bool) -> None:
         q.put((clip_id, ok))
 
-    return run_shard(run_dir, unit, on_clip=tick, executor="local")
+    return run_shard(run_dir, unit, on_clip=tick, executor="local", pass_name=pass_name)
 
 
 def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
-              on_clip: Tick | None = None) -> tuple[list[UnitResult], Problems]:
-    """Run `units`; returns (finished results, {unit: reason} for those that did not finish)."""
+              on_clip: Tick | None = None, pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+    """Run `pass_name` of `units`; returns (finished results, {unit: reason} for those that did
+    not finish)."""
     run_dir = str(run_dir)
     if workers <= 1:
-        return collect([run_shard(run_dir, u.name, on_clip=on_clip, executor="local") for u in units])
+        return collect([run_shard(run_dir, u.name, on_clip=on_clip, executor="local", pass_name=pass_name)
+                        for u in units])
 
     outcomes: list[ShardOutcome] = []
     ctx = mp.get_context("spawn")  # no fork of a process holding OpenCV / torch thread pools
@@ -54,7 +56,8 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
         t.start()
         try:
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futs: dict[Future, str] = {pool.submit(_worker, run_dir, u.name, q): u.name for u in units}
+                futs: dict[Future, str] = {pool.submit(_worker, run_dir, u.name, q, pass_name): u.name
+                                           for u in units}
                 for f in as_completed(futs):
                     try:
                         outcomes.append(f.result())
@@ -72,9 +75,9 @@ class LocalExecutor:
     def __init__(self, workers: int = 1):
         self.workers = workers
 
-    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
-            ) -> tuple[list[UnitResult], Problems]:
-        return run_local(run_dir, units, workers=self.workers, on_clip=on_clip)
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None,
+            pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+        return run_local(run_dir, units, workers=self.workers, on_clip=on_clip, pass_name=pass_name)
 
 
 @register_executor("local")

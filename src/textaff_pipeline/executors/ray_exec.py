@@ -1,9 +1,10 @@
 """The Ray executor: one Ray task per pending unit, each through `run_shard`, asking for the CPUs
-and GPUs the stages declare. It connects to an existing cluster by address ("auto", or
-"ray://HEAD:10001") or starts a local Ray with a capped object store (units return small values;
-rows go to the run folder, never through the object store). Ray's own task retries are off: a
-task whose worker died comes back as a DIED problem and its unit stays pending for the next
-round or launch — the run folder, not Ray, decides what runs again.
+and GPUs the stages of the pass declare (none for a cpu pass). It connects to an existing
+cluster by address ("auto", or "ray://HEAD:10001") or starts a local Ray with a capped object
+store (units return small values; rows go to the run folder, never through the object store).
+Ray's own task retries are off: a task whose worker died comes back as a DIED problem and its
+unit stays pending for the next round or launch — the run folder, not Ray, decides what runs
+again.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any, Sequence
 
 from ..runner import UnitResult
 from ..state import Unit
-from .base import (DIED, DONE, ExecutorConfig, Problems, RaySettings, Resources, ShardOutcome, Tick, collect,
+from .base import (ALL, DIED, DONE, ExecutorConfig, Problems, RaySettings, Resources, ShardOutcome, Tick, collect,
                    register_executor, report_clips, run_resources, run_shard)
 
 log = logging.getLogger(__name__)
@@ -55,8 +56,8 @@ def task_options(settings: RaySettings, resources: Resources) -> dict[str, Any]:
     return opts
 
 
-def _ray_task(run_dir: str, unit_name: str) -> ShardOutcome:
-    return run_shard(run_dir, unit_name, executor="ray")
+def _ray_task(run_dir: str, unit_name: str, pass_name: str = ALL) -> ShardOutcome:
+    return run_shard(run_dir, unit_name, executor="ray", pass_name=pass_name)
 
 
 class RayExecutor:
@@ -65,11 +66,11 @@ class RayExecutor:
     def __init__(self, settings: RaySettings):
         self.settings = settings
 
-    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
-            ) -> tuple[list[UnitResult], Problems]:
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None,
+            pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
         ray = _import_ray()
         run_dir = str(Path(run_dir).resolve())
-        opts = task_options(self.settings, run_resources(run_dir))
+        opts = task_options(self.settings, run_resources(run_dir, pass_name))  # no GPU for a cpu pass
         started = connect(self.settings)
         try:
             remote = ray.remote(_ray_task).options(**opts)
@@ -80,7 +81,7 @@ class RayExecutor:
             while queue or in_flight:
                 while queue and len(in_flight) < limit:
                     name = queue.pop(0)
-                    in_flight[remote.remote(run_dir, name)] = name
+                    in_flight[remote.remote(run_dir, name, pass_name)] = name
                 ready, _ = ray.wait(list(in_flight), num_returns=1)
                 for ref in ready:
                     name = in_flight.pop(ref)

@@ -1,7 +1,9 @@
 """The Slurm executor, through submitit: the pending units go out as one job array (each array
 task runs one unit, or a contiguous group of units when there are more than the cluster's
 MaxArraySize), with partition, time, CPUs, GPUs and memory from SlurmSettings and the stages'
-resources, and at most `array_parallelism` tasks running at once.
+resources, and at most `array_parallelism` tasks running at once. A launch runs one pass
+(`pass_name`): the tasks of a cpu pass ask for no GPU, those of a gpu pass for the GPU its
+stages need.
 
 Timeouts and preemption: each task is a submitit Checkpointable. Slurm signals USR2
 `signal_delay_s` before the time limit (and on preemption, where the cluster has a grace time);
@@ -26,7 +28,7 @@ from typing import Any, Sequence
 
 from ..runner import UnitResult
 from ..state import Unit
-from .base import (DIED, DONE, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick, collect,
+from .base import (ALL, DIED, DONE, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick, collect,
                    register_executor, report_clips, run_resources, run_shard)
 
 log = logging.getLogger(__name__)
@@ -38,11 +40,15 @@ except ImportError:  # pragma: no cover - reported when the executor is built
 
 
 class ShardTask(_Checkpointable):  # type: ignore[misc,valid-type]
-    """One array task: its units in order, each through run_shard. Requeued with the same
-    arguments on timeout / preemption (submitit's default checkpoint)."""
+    """One array task: one pass of its units in order, each through run_shard. Requeued with the
+    same arguments (and the same task object, pass included) on timeout / preemption
+    (submitit's default checkpoint)."""
+
+    def __init__(self, pass_name: str = ALL):
+        self.pass_name = pass_name
 
     def __call__(self, run_dir: str, unit_names: list[str]) -> list[ShardOutcome]:
-        return [run_shard(run_dir, u, executor="slurm") for u in unit_names]
+        return [run_shard(run_dir, u, executor="slurm", pass_name=self.pass_name) for u in unit_names]
 
 
 @dataclass(frozen=True)
@@ -55,6 +61,7 @@ class JobPlan:
     parameters: dict[str, Any]
     max_requeue: int
     python: str | None = None
+    pass_name: str = ALL  # the pass every task runs ("all" | "cpu" | "gpu")
 
     @property
     def array_size(self) -> int:
@@ -78,9 +85,10 @@ def group_units(unit_names: Sequence[str], max_tasks: int) -> list[list[str]]:
 
 
 def plan_jobs(run_dir: str | Path, units: Sequence[Unit], settings: SlurmSettings,
-              resources: Resources | None = None) -> JobPlan:
-    """The array and its parameters for `units` (pure: nothing is submitted)."""
-    res = resources if resources is not None else run_resources(run_dir)
+              resources: Resources | None = None, pass_name: str = ALL) -> JobPlan:
+    """The array and its parameters for `pass_name` of `units` (pure: nothing is submitted). GPUs
+    are asked for when that pass has a stage that needs one: never for a cpu pass."""
+    res = resources if resources is not None else run_resources(run_dir, pass_name)
     folder = Path(settings.folder) if settings.folder else Path(run_dir) / "slurm"
     # on Slurm one array holds up to MaxArraySize tasks and `%N` caps the running ones; the local
     # stand-in has no array: it starts every task at once, so the cap is the number of tasks
@@ -112,7 +120,7 @@ def plan_jobs(run_dir: str | Path, units: Sequence[Unit], settings: SlurmSetting
         extra.setdefault("requeue", True)
     if extra:
         params["slurm_additional_parameters"] = extra
-    return JobPlan(settings.cluster, folder, tasks, params, settings.max_requeue, settings.python)
+    return JobPlan(settings.cluster, folder, tasks, params, settings.max_requeue, settings.python, pass_name)
 
 
 def make_submitit_executor(plan: JobPlan):
@@ -135,7 +143,7 @@ def submit(run_dir: str | Path, plan: JobPlan) -> list[Any]:
         return []
     ex = make_submitit_executor(plan)
     run_dir = str(Path(run_dir).resolve())
-    task = ShardTask()
+    task = ShardTask(plan.pass_name)
     jobs = ex.map_array(task, [run_dir] * len(plan.tasks), plan.tasks)
     log.info("submitted %d task(s) for %d unit(s) (%s, job %s)", len(jobs), sum(map(len, plan.tasks)),
              plan.cluster, jobs[0].job_id.split("_")[0] if jobs else "-")
@@ -177,12 +185,12 @@ class SlurmExecutor:
     def __init__(self, settings: SlurmSettings):
         self.settings = settings
 
-    def plan(self, run_dir: str | Path, units: Sequence[Unit]) -> JobPlan:
-        return plan_jobs(run_dir, units, self.settings)
+    def plan(self, run_dir: str | Path, units: Sequence[Unit], pass_name: str = ALL) -> JobPlan:
+        return plan_jobs(run_dir, units, self.settings, pass_name=pass_name)
 
-    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None
-            ) -> tuple[list[UnitResult], Problems]:
-        plan = self.plan(run_dir, units)
+    def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None,
+            pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+        plan = self.plan(run_dir, units, pass_name)
         jobs = submit(run_dir, plan)
         poll = self.settings.poll_s if self.settings.cluster == "slurm" else min(self.settings.poll_s, 0.2)
         return wait(run_dir, jobs, plan, poll, on_clip)
@@ -197,7 +205,7 @@ def describe_plan(plan: JobPlan) -> str:
     """Human-readable summary of what `run` would submit (for --dry-run)."""
     p = plan.parameters
     lines = [
-        f"cluster: {plan.cluster}   folder: {plan.folder}",
+        f"cluster: {plan.cluster}   folder: {plan.folder}   pass: {plan.pass_name}",
         f"array: {plan.array_size} task(s) for {sum(map(len, plan.tasks))} unit(s), "
         f"at most {p['slurm_array_parallelism']} running",
         f"per task: {p['cpus_per_task']} cpu, {p.get('gpus_per_node', 0)} gpu, "
