@@ -10,38 +10,17 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
-import yaml
+
+from .commands.common import fail, parse_sets, setup_logging
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
 
 log = logging.getLogger("textaff_pipeline.cli")
 
-
-def _fail(msg: str, code: int = 2) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code)
+_fail, _parse_sets, _setup_logging = fail, parse_sets, setup_logging
 
 
-def _parse_sets(sets: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for s in sets:
-        if "=" not in s:
-            _fail(f"--set expects key=value, got {s!r}")
-        k, v = s.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
-
-
-def _setup_logging(verbose: bool) -> None:
-    """Console shows warnings (info with -v); the per-unit log files in the run folder get info
-    regardless, since the level is set on the console handler, not on the loggers."""
-    handler = logging.StreamHandler()
-    handler.setLevel(logging.INFO if verbose else logging.WARNING)
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(handler)
-    root.setLevel(logging.INFO)
 
 
 def _executor(kind: Optional[str], config: Optional[Path], sets: list[str], retries: Optional[int],

@@ -3,7 +3,6 @@ machine with the given config, and why not."""
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from .registry import PROVIDERS, options_from_config, registry

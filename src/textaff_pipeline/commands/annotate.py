@@ -4,16 +4,13 @@ Flags -> calls; the logic is in textaff_pipeline/annotate/."""
 from __future__ import annotations
 
 import getpass
-import logging
 from pathlib import Path
 from typing import Any, Optional
 
 import typer
 
-
-def _fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(2)
+from .common import fail as _fail
+from .common import parse_sets, setup_logging
 
 
 def register(app: typer.Typer) -> None:
@@ -44,19 +41,14 @@ def register(app: typer.Typer) -> None:
         """Serve the annotation page: five contact points and the trajectory on F_obs, hand or tool."""
         from ..annotate.serve import ServeOptions, serve
 
-        handler = logging.StreamHandler()
-        handler.setLevel(logging.INFO if verbose else logging.WARNING)
-        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-        logging.getLogger().addHandler(handler)
-        logging.getLogger().setLevel(logging.INFO)
-        from ..cli import _parse_sets
+        setup_logging(verbose)
 
         opts: dict[str, Any] = {k: v for k, v in (("split", split), ("times", times)) if v is not None}
         try:
             serve(ServeOptions(
                 target=source_or_run, out=out, source=source, host=host, port=port, shard=shard,
                 annotator=annotator or getpass.getuser(), n_contact=contact_points, config=config,
-                overrides=_parse_sets(set_), source_options=opts, limit=limit,
+                overrides=parse_sets(set_), source_options=opts, limit=limit,
             ), echo=typer.echo)
         except ValueError as e:  # SourceError, ConfigError, AnnotationError and bad flags are ValueErrors
             _fail(str(e))

@@ -4,28 +4,14 @@ slurm, ray) — flags -> calls. `textaff build --executor ...` creates the folde
 from __future__ import annotations
 
 import json
-import logging
 import sys
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import typer
-import yaml
 
-
-def _fail(msg: str, code: int = 2) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code)
-
-
-def _parse_sets(sets: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for s in sets:
-        if "=" not in s:
-            _fail(f"--exec-set expects key=value, got {s!r}")
-        k, v = s.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
+from .common import fail as _fail
+from .common import parse_sets, setup_logging
 
 
 def register(app: typer.Typer) -> None:
@@ -50,10 +36,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run the units the run folder lists as pending (or a retry pass) with an executor.
         Executor settings never enter the run's config: any executor writes the same rows."""
-        handler = logging.StreamHandler()
-        handler.setLevel(logging.INFO if verbose else logging.WARNING)
-        logging.getLogger().addHandler(handler)
-        logging.getLogger().setLevel(logging.INFO)
+        setup_logging(verbose)
         from ..executors.base import ExecutorConfigError, create_executor, load_executor_config, run_with_retries
         from ..io.layout import RunLayout
         from ..passes import PassError, check_pass_name, describe_pass, pending_for
@@ -63,7 +46,7 @@ def register(app: typer.Typer) -> None:
         layout = RunLayout(run)
         if not layout.manifest.is_file():
             _fail(f"{run} is not a run folder (no manifest.parquet); create it with `textaff build`")
-        overrides = _parse_sets(exec_set)
+        overrides = parse_sets(exec_set, "--exec-set")
         if executor is not None:
             overrides["kind"] = executor
         if retries is not None:

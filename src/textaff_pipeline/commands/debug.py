@@ -9,10 +9,8 @@ from typing import Optional
 
 import typer
 
+from .common import fail as _fail
 
-def _fail(msg: str, code: int = 2) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code)
 
 
 def _parse_link(link: Optional[str]) -> tuple[int, int] | None:

@@ -4,25 +4,13 @@ Flags -> calls; the logic is in evaluate.py, baselines.py and annotations.py."""
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-
-def _fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(2)
-
-
-def _console_logging(verbose: bool) -> None:
-    handler = logging.StreamHandler()
-    handler.setLevel(logging.INFO if verbose else logging.WARNING)
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(handler)
-    root.setLevel(logging.INFO)
+from .common import fail as _fail
+from .common import setup_logging
 
 
 def register(app: typer.Typer) -> None:
@@ -46,7 +34,7 @@ def register(app: typer.Typer) -> None:
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
         """Score systems against gold annotations: SIM, CC, AUC-J, ADE, DTW by interaction and action."""
-        _console_logging(verbose)
+        setup_logging(verbose)
         from ..annotations import AnnotationConfig, AnnotationError
         from ..evaluate import EvalConfig, default_out_dir, evaluate_files, write_report
 
