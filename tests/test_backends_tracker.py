@@ -215,5 +215,5 @@ def test_create_from_config_uses_the_section_backend_and_its_fields(tmp_path, mo
     assert {"cotracker", "lk"} <= set(registry("tracker").names())
     names = {n: ok for n, ok, _ in available("tracker", checkpoint=cfg.checkpoint)}
     assert names["cotracker"] is True
-    with pytest.raises(UnknownBackend, match="registered: cotracker, lk"):
-        create_from_config("tracker", dataclasses.replace(cfg, backend="raft"))
+    with pytest.raises(UnknownBackend, match="unknown tracker backend 'raft'; registered: .*cotracker.*lk"):
+        create_from_config("tracker", dataclasses.replace(cfg, backend="raft"))  # (other tests may add some)
