@@ -1,0 +1,191 @@
+"""Train the tiny CLIPSeg extension on a few hundred synthetic clips on the CPU and score it with
+`textaff eval` on the held-out videos, beside the pipeline's pseudo-labels and the reference
+systems (issue 11).
+
+Steps (each skipped when its output is already there, so a rerun reuses the work):
+1. `textaff synth WORK/synth --clips N --seed S` (456x256 clips with exact ground truth);
+2. `textaff build` with ORB features and `--workers` processes -> WORK/run;
+3. `train` the tiny random CLIPSeg (image_size x image_size input) on the train split of the
+   run's pseudo-labels -> WORK/ckpt (metrics.jsonl per epoch);
+4. `predict` the validation split, decoded both ways (train/predict.py: plain, expected) ->
+   WORK/ckpt/predictions-val-{plain,expected}.parquet;
+5. `textaff eval` against the ground truth of the validation clips only (written as annotations,
+   WORK/gold-val.jsonl), the linear-motion prior taken from the train split's labels
+   (WORK/prior-train.parquet), so nothing of the validation videos sets a reference system.
+
+It prints the eval table, the training figures, and whether the model beats the centre prior
+(SIM, CC, AUC-J) and the straight line (ADE, DTW) on the validation split; WORK/eval/ has
+eval.md / eval.csv / eval.json and WORK/summary.json the figures.
+
+    .venv/bin/python benchmarks/train_tiny.py --work /tmp/train-tiny            # ~10-20 min here
+    .venv/bin/python benchmarks/train_tiny.py --work W --synth EXISTING_SYNTH_ROOT --run EXISTING_RUN
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+import numpy as np  # noqa: E402
+import pyarrow as pa  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+import torch  # noqa: E402
+
+from textaff_pipeline.annotations import (  # noqa: E402
+    AnnotationConfig,
+    annotations_from_ground_truth,
+    convert_annotations,
+    read_annotations,
+    write_annotations,
+)
+from textaff_pipeline.config import ContactConfig, FitConfig  # noqa: E402
+from textaff_pipeline.dataset import split_of  # noqa: E402
+from textaff_pipeline.evaluate import (  # noqa: E402
+    CONTEXT_COLUMNS,
+    PREDICTION_COLUMNS,
+    EvalConfig,
+    evaluate_files,
+    write_report,
+)
+from textaff_pipeline.metrics import trajectory_scores  # noqa: E402
+from textaff_pipeline.state import read_tuples  # noqa: E402
+from textaff_pipeline.train.data import split_fractions  # noqa: E402
+from textaff_pipeline.train.predict import predict_run  # noqa: E402
+from textaff_pipeline.train.trainer import TrainConfig, train  # noqa: E402
+from textaff_pipeline.vision.curve import CurveParams, curve_points  # noqa: E402
+
+
+def _cli(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *args], check=True)
+
+
+def trajectory_bounds(gold: Path) -> dict[str, float]:
+    """What a model can reach on ADE here (x100), from the gold curves of the validation clips.
+    The synthetic generator draws the translation direction phi uniformly and the sense of a
+    rotation by a coin flip (synth/sample.py), so neither shows in F_obs or in the text.
+    `no_motion` predicts f(t) = f(0). `oracle_symmetric` knows the rotation's radius, lever
+    direction and angle but not its sense, and no translation (its direction is uniform): it
+    predicts the mean of the two senses' rotation terms, about the best without those coins."""
+    labels, _ = convert_annotations(read_annotations(gold), ContactConfig(), FitConfig(), AnnotationConfig())
+    t = np.linspace(0.0, 1.0, EvalConfig().n_traj_points)
+    still, sym = [], []
+    for g in labels.values():
+        p = g.params
+        gt = curve_points(p, t)
+        rot = [curve_points(CurveParams(p.x0, p.y0, s * p.theta, p.a, p.psi, 0.0, 0.0), t) for s in (1.0, -1.0)]
+        still.append(trajectory_scores(np.repeat(gt[:1], len(t), axis=0), gt, g.size)["ade"])
+        sym.append(trajectory_scores(0.5 * (rot[0] + rot[1]), gt, g.size)["ade"])
+    return {"ade_no_motion": round(100 * float(np.mean(still)), 2),
+            "ade_oracle_symmetric": round(100 * float(np.mean(sym)), 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--synth", type=Path, help="an existing `textaff synth` root (default WORK/synth)")
+    ap.add_argument("--run", type=Path, help="an existing run of that root (default WORK/run)")
+    ap.add_argument("--clips", type=int, default=240)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--epochs", type=int, default=80)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=1.5e-3)
+    ap.add_argument("--warmup", type=int, default=100)
+    ap.add_argument("--image-size", type=int, default=96)
+    ap.add_argument("--patch-size", type=int, default=8)
+    ap.add_argument("--hidden", type=int, default=64)
+    ap.add_argument("--layers", type=int, default=3)
+    ap.add_argument("--val-fraction", type=float, default=0.2)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--text", default="full")
+    ap.add_argument("--traj-weight", type=float, default=0.1,
+                    help="MSE weight beside the BCE (1.0 slows the heatmap down a lot on these clips)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    work = args.work.resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    synth = (args.synth or work / "synth").resolve()
+    run = (args.run or work / "run").resolve()
+    figures: dict = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch "
+                                f"thread(s), torch {torch.__version__}"}
+
+    if not (synth / "ground_truth.jsonl").is_file():
+        t0 = time.perf_counter()
+        _cli("synth", str(synth), "--clips", str(args.clips), "--seed", str(args.seed), "--layout", "local")
+        figures["synth_s"] = round(time.perf_counter() - t0, 1)
+    if not (run / "done").is_dir() or not any((run / "done").glob("*.json")):
+        t0 = time.perf_counter()
+        _cli("build", str(synth), "--source", "local", "--out", str(run), "--workers", str(args.workers),
+             "--set", "homography.feature=orb")
+        figures["build_s"] = round(time.perf_counter() - t0, 1)
+
+    rows = read_tuples(run, columns=["clip_id", "video_id"]).to_pylist()
+    fr = split_fractions(args.val_fraction)
+    val_ids = {r["clip_id"] for r in rows if split_of(r["video_id"], fr) == "val"}
+    figures.update(tuples=len(rows), val_clips=len(val_ids), val_videos=len({r["video_id"] for r in rows
+                                                                              if r["clip_id"] in val_ids}))
+
+    ckpt = work / "ckpt"
+    opts = {"image_size": args.image_size, "patch_size": args.patch_size, "hidden_size": args.hidden,
+            "layers": args.layers, "heads": 4, "intermediate_size": 2 * args.hidden, "text_hidden_size": args.hidden,
+            "text_layers": 2, "text_heads": 4, "projection_dim": args.hidden, "reduce_dim": args.hidden,
+            "decoder_heads": 4, "decoder_intermediate_size": 2 * args.hidden, "mlp_hidden": 128}
+    cfg = TrainConfig(run=str(run), out=str(ckpt), model="clipseg", model_options=opts, text_mode=args.text,
+                      epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
+                      traj_weight=args.traj_weight, val_fraction=args.val_fraction, device="cpu", progress=False)
+    t0 = time.perf_counter()
+    res = train(cfg)
+    train_s = time.perf_counter() - t0
+    n_params = sum(p.numel() for p in torch.load(ckpt / "checkpoint.pt", weights_only=True)["model"].values())
+    epoch_s = sum(h["seconds"] for h in res.history)
+    figures.update(train_s_this_invocation=round(train_s, 1), epochs=res.epoch, steps=res.step,
+                   parameters=int(n_params),
+                   train_seconds_in_epochs=round(epoch_s, 1),
+                   ms_per_step=round(1000.0 * epoch_s / max(1, res.step), 1),
+                   first_epoch=res.history[0]["train"], last_epoch=res.history[-1]["train"],
+                   last_val=res.history[-1]["val"])
+
+    preds = {m: predict_run(ckpt, run, ckpt / f"predictions-val-{m}.parquet", split="val", device="cpu",
+                            decode_mode=m).path for m in ("plain", "expected")}
+    anns = [a for a in annotations_from_ground_truth(synth) if a.clip_id in val_ids]
+    gold = write_annotations(anns, work / "gold-val.jsonl")
+    prior = work / "prior-train.parquet"
+    table = read_tuples(run, columns=list(PREDICTION_COLUMNS + CONTEXT_COLUMNS) + ["video_id"])
+    keep = [split_of(v, fr) == "train" for v in table.column("video_id").to_pylist()]
+    pq.write_table(table.filter(pa.array(keep)).drop(["video_id"]), prior)
+    names = {"plain": "clipseg-tiny", "expected": "clipseg-tiny (expected decode)"}
+    report = evaluate_files([run, preds["plain"], preds["expected"]], gold,
+                            names=["pipeline (pseudo-labels)", names["plain"], names["expected"]], prior=prior)
+    write_report(report, work / "eval")
+
+    by = {s.name: s.stats()[1] for s in report.systems}
+    verdict = {}
+    for mode, name in names.items():
+        me = by[name]
+        for ref, metrics in (("centre-prior", ("sim", "cc", "auc_judd")), ("linear-motion", ("ade", "dtw"))):
+            for m in metrics:
+                a, b = me[m].mean, by[ref][m].mean
+                better = (a > b) if m in ("sim", "cc", "auc_judd") else (a < b)
+                verdict[f"{mode}: {m} vs {ref}"] = {"model": a, "reference": b, "better": bool(better)}
+    figures["beats_references"] = verdict
+    figures["trajectory_bounds_x100"] = trajectory_bounds(gold)
+    figures["all_figures_x100"] = {n: {m: None if v.mean is None else round(100 * v.mean, 2) for m, v in st.items()}
+                                   for n, st in by.items()}
+    (work / "summary.json").write_text(json.dumps(figures, indent=2) + "\n")
+    print(report.to_markdown())
+    print(json.dumps(figures, indent=2))
+    for mode in names:
+        ok = all(v["better"] for k, v in verdict.items() if k.startswith(mode + ":"))
+        print(f"{mode} decode beats the centre prior (SIM, CC, AUC-J) and the straight line (ADE, DTW): {ok}")
+
+
+if __name__ == "__main__":
+    main()

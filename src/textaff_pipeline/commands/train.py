@@ -1,0 +1,105 @@
+"""`textaff train` (fit an affordance model to a run's tuples) and `textaff predict` (a
+checkpoint's predictions in the tuple schema, for `textaff eval`). Flags -> calls; the logic is
+in train/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import fail as _fail
+from .common import parse_sets, setup_logging
+
+
+def _threads(n: Optional[int]) -> None:
+    if n is not None:
+        import torch
+
+        torch.set_num_threads(max(1, int(n)))
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train_(
+        run: Path = typer.Option(..., "--run", "-r", help="Run folder whose tuples are trained on."),
+        out: Path = typer.Option(..., "--out", "-o", help="Checkpoint folder (resumed when it holds a checkpoint)."),
+        model: str = typer.Option("clipseg", "--model", "-m", help="clipseg | mdetr."),
+        init: Optional[str] = typer.Option(None, "--init", help="Pretrained weights: a local CLIPSeg folder or cached "
+                                           "model name (local files only); for mdetr an MDETR checkpoint (.pth). "
+                                           "Default: a random (tiny) configuration."),
+        model_opt: list[str] = typer.Option([], "--model-opt", help="Model option key=value (CLIPSegOptions / "
+                                            "MDETROptions fields, e.g. image_size=96, code=/path/to/mdetr)."),
+        text: str = typer.Option("full", "--text", help="Text ablation: full | no-verb | no-object | no-text."),
+        epochs: int = typer.Option(10, "--epochs", "-e"),
+        batch_size: int = typer.Option(16, "--batch-size", "-b"),
+        lr: float = typer.Option(1e-3, "--lr"),
+        weight_decay: float = typer.Option(1e-4, "--weight-decay"),
+        warmup: int = typer.Option(0, "--warmup-steps"),
+        schedule: str = typer.Option("cosine", "--schedule", help="cosine | constant."),
+        traj_weight: float = typer.Option(1.0, "--traj-weight", help="Weight of the trajectory MSE beside the BCE."),
+        val_fraction: float = typer.Option(0.1, "--val-fraction", help="Share of videos held out for validation."),
+        split_seed: int = typer.Option(0, "--split-seed"),
+        seed: int = typer.Option(0, "--seed"),
+        workers: int = typer.Option(0, "--workers", "-w", help="DataLoader workers (streaming runs)."),
+        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda | cuda:N."),
+        amp: bool = typer.Option(True, "--amp/--no-amp", help="Mixed precision on CUDA."),
+        max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop (and save) after this many steps."),
+        save_every: int = typer.Option(0, "--save-every", help="Also save every N steps."),
+        threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        verbose: bool = typer.Option(False, "--verbose", "-v"),
+    ) -> None:
+        """Train a text-conditioned affordance model (heatmap + trajectory) on a run's tuples."""
+        setup_logging(verbose)
+        _threads(threads)
+        from ..train.models import ModelUnavailableError
+        from ..train.trainer import TrainConfig, TrainConfigMismatch, format_record, train
+
+        cfg = TrainConfig(
+            run=str(run), out=str(out), model=model, init=init, model_options=parse_sets(model_opt, "--model-opt"), text_mode=text,
+            epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, warmup_steps=warmup,
+            schedule=schedule, traj_weight=traj_weight, val_fraction=val_fraction, split_seed=split_seed, seed=seed,
+            num_workers=workers, device=device, amp=amp, max_steps=max_steps, save_every=save_every,
+            progress=progress,
+        )
+        try:
+            res = train(cfg, on_epoch=(lambda r: typer.echo(format_record(r))) if progress else None)
+        except (ModelUnavailableError, TrainConfigMismatch, FileNotFoundError, KeyError, ValueError) as e:
+            _fail(str(e))
+        state = "finished" if res.finished else "stopped (resume with the same command)"
+        typer.echo(f"{state}: step {res.step}, epoch {res.epoch}/{epochs}; checkpoint {res.ckpt_dir}")
+        if res.history and not progress:
+            typer.echo(format_record(res.history[-1]))
+
+    @app.command("predict")
+    def predict_(
+        ckpt: Path = typer.Option(..., "--ckpt", "-c", help="Checkpoint folder of `textaff train`."),
+        run: Path = typer.Option(..., "--run", "-r", help="Run folder whose tuples (F_obs + narration) are the input."),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="Parquet file to write "
+                                           "(default: CKPT/predictions-<split>.parquet)."),
+        split: str = typer.Option("val", "--split", help="all | train | val (the checkpoint's own split)."),
+        batch_size: int = typer.Option(16, "--batch-size", "-b"),
+        device: str = typer.Option("auto", "--device"),
+        images: bool = typer.Option(True, "--images/--no-images", help="Copy the F_obs images into the output."),
+        curve_points: int = typer.Option(11, "--curve-points", help="Points of the written trajectory."),
+        decode: str = typer.Option("plain", "--decode", help="plain (angles from the (cos, sin) pairs, lengths as "
+                                   "predicted) | expected (lengths scaled by their direction pair's length)."),
+        threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
+        verbose: bool = typer.Option(False, "--verbose", "-v"),
+    ) -> None:
+        """Write a checkpoint's predictions for a run's tuples (tuple schema v1) for `textaff eval`."""
+        setup_logging(verbose)
+        _threads(threads)
+        from ..train.models import ModelUnavailableError
+        from ..train.predict import predict_run
+
+        target = out if out is not None else ckpt.expanduser().resolve() / f"predictions-{split}.parquet"
+        try:
+            res = predict_run(ckpt, run, target, split=split, batch_size=batch_size, device=device, images=images,
+                              n_curve_points=curve_points, decode_mode=decode)
+        except (ModelUnavailableError, FileNotFoundError, KeyError, ValueError) as e:
+            _fail(str(e))
+        typer.echo(f"wrote {res.rows} predictions ({split} split) to {res.path}"
+                   + (f"; {len(res.skipped)} row(s) left out" if res.skipped else ""))

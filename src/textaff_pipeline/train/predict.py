@@ -1,0 +1,211 @@
+"""`textaff predict`: a trained checkpoint's predictions for a run's tuples, written as a
+tuple-schema v1 table that `textaff eval --pred` scores beside the pseudo-labels and the
+reference systems.
+
+Input: the done shards of a run (its F_obs images and narrations), optionally one split of it
+(the checkpoint's own split settings, so `val` is the held-out videos of training). Each row of
+the output keeps the input row's identity and context columns (clip_id, source, video_id,
+narration, context, verb, noun, interaction, tool, t_obs, t_inter, frame_obs, frame_inter,
+width, height, and the image unless `images=False`) and replaces every label by the model's:
+
+- heatmap: sigmoid of the logits, resized (bilinear) from the model's input size to the stored
+  (w, h), divided by its maximum (the metrics do not depend on scale; this keeps the 8-bit PNG's
+  resolution), as the pipeline's 8-bit PNG;
+- contact_points: the heatmap's peak, one (x, y) in F_obs pixels;
+- traj_*: the ten predicted numbers decoded in the stored image's pixels with the training run's
+  a_max_frac / b_max_frac, then curve.canonical. `decode_mode="plain"` (the paper's) reads every angle
+  from its (cos, sin) pair with atan2 and the lengths a, b as predicted (vision/encoding.decode).
+  `decode_mode="expected"` also reads the pairs' lengths: a network trained with the mean squared
+  error predicts each pair's conditional mean, whose length r in [0, 1] is 1 when the angle is
+  certain and near 0 when it is not (a translation direction the image does not show); the
+  rotation radius a is scaled by the psi pair's r and the translation b by the phi pair's r, so
+  each term's direction vector is its conditional mean, and an unpredictable direction gives a
+  short motion instead of a full-length one in an arbitrary direction;
+- trajectory / trajectory_t: the curve at `n_curve_points` evenly spaced t in [0, 1];
+- object_box_obs, hand_box_obs, traj_rmse and the quality figures: null (they describe the
+  pseudo-labelling, which a prediction does not do); flags ["predicted:<model>"].
+
+A row that cannot be decoded is left out and reported in `PredictResult.skipped`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from .. import SCHEMA_VERSION
+from ..dataset import decode_tuple, done_shards, split_of
+from ..io.atomic import atomic_path
+from ..io.parquet import TUPLE_SCHEMA, encode_heatmap
+from ..vision.curve import PARAM_NAMES, CurveParams, canonical, curve_points
+from ..vision.encoding import decode
+from .checkpoint import load_checkpoint
+from .data import split_fractions
+from .models import AffordanceModel, model_from_spec
+from .text import texts_for_rows
+from .trainer import amp_context, pick_device
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DECODE_MODES", "PredictResult", "decode_prediction", "load_trained", "pair_length", "predict_run",
+           "prediction_record"]
+
+KEPT_COLUMNS = ("clip_id", "source", "video_id", "narration", "context", "verb", "noun", "interaction", "tool",
+                "t_obs", "t_inter", "frame_obs", "frame_inter", "width", "height", "classify_source")
+READ_COLUMNS = list(KEPT_COLUMNS) + ["image", "heatmap", "traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi",
+                                     "traj_b", "traj_phi"]
+SPLITS = ("all", "train", "val")
+
+
+@dataclass
+class PredictResult:
+    path: Path
+    rows: int
+    split: str
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (clip_id, why)
+
+
+def load_trained(ckpt_dir: str | Path, device: torch.device | None = None
+                 ) -> tuple[AffordanceModel, dict[str, Any]]:
+    """The model of a checkpoint folder (eval mode) and the checkpoint's other contents."""
+    folder = Path(ckpt_dir).expanduser().resolve()
+    state = load_checkpoint(folder)
+    if state is None:
+        raise FileNotFoundError(f"{folder} holds no training checkpoint")
+    model = model_from_spec(state["spec"], folder)
+    model.load_state_dict(state.pop("model"))
+    model.to(device or torch.device("cpu")).eval()
+    return model, state
+
+
+DECODE_MODES = ("plain", "expected")
+
+
+def pair_length(vec: np.ndarray, i: int) -> float:
+    """Length of the (cos, sin) pair encoded at vec[i], vec[i + 1] (each as (x + 1) / 2), in [0, 1]."""
+    return float(min(1.0, np.hypot(2.0 * vec[i] - 1.0, 2.0 * vec[i + 1] - 1.0)))
+
+
+def decode_prediction(vec: np.ndarray, size: tuple[int, int], a_max_frac: float, b_max_frac: float,
+                      mode: str = "plain") -> CurveParams:
+    """A predicted encoding (10,) -> canonical CurveParams in pixels of an image of `size` (module
+    docstring: plain | expected)."""
+    if mode not in DECODE_MODES:
+        raise ValueError(f"unknown decode mode {mode!r}; one of {DECODE_MODES}")
+    v = np.asarray(vec, dtype=np.float64).reshape(10)
+    p = decode(v, size, a_max_frac, b_max_frac)
+    if mode == "expected":  # ENCODING_NAMES: psi pair at 5, 6; phi pair at 8, 9
+        p = replace(p, a=p.a * pair_length(v, 5), b=p.b * pair_length(v, 8))
+    return canonical(p)
+
+
+def prediction_record(row: Mapping[str, Any], heat: np.ndarray, vec: np.ndarray, *, a_max_frac: float,
+                      b_max_frac: float, n_curve_points: int = 11, model_name: str = "model",
+                      keep_image: bool = True, decode_mode: str = "plain") -> dict[str, Any]:
+    """One tuple-schema row from an input row, the predicted heatmap heat (h, w) in [0, 1] at
+    the model's size and the predicted encoding vec (10,) (module docstring)."""
+    w, h = int(row["width"]), int(row["height"])
+    full = cv2.resize(np.asarray(heat, dtype=np.float32), (w, h), interpolation=cv2.INTER_LINEAR)  # (H, W)
+    full = np.clip(full, 0.0, 1.0)
+    peak = float(full.max())
+    if peak > 0:
+        full = full / peak
+    py, px = np.unravel_index(int(np.argmax(full)), full.shape)
+    p = decode_prediction(vec, (w, h), a_max_frac, b_max_frac, decode_mode)
+    t = np.linspace(0.0, 1.0, int(n_curve_points))
+    rec: dict[str, Any] = {c: row.get(c) for c in KEPT_COLUMNS}
+    rec.update({
+        "image": row.get("image") if keep_image else None,
+        "heatmap": encode_heatmap(full),
+        "contact_points": [[float(px), float(py)]],
+        "object_box_obs": None, "hand_box_obs": None,
+        "trajectory": curve_points(p, t).astype(np.float32).tolist(),
+        "trajectory_t": t.astype(np.float32).tolist(),
+        **{f"traj_{n}": float(getattr(p, n)) for n in PARAM_NAMES},
+        "traj_rmse": None,
+        "flags": [f"predicted:{model_name}", f"decode:{decode_mode}"],
+        "schema_version": SCHEMA_VERSION,
+    })
+    return rec
+
+
+def _row_batches(run: Path, keep: Callable[[Mapping[str, Any]], bool],
+                 batch_size: int) -> Iterator[list[dict[str, Any]]]:
+    for shard in done_shards(run):
+        pf = pq.ParquetFile(shard)
+        cols = [c for c in READ_COLUMNS if c in pf.schema_arrow.names]
+        for rb in pf.iter_batches(batch_size=batch_size, columns=cols):
+            rows = [r for r in rb.to_pylist() if keep(r)]
+            if rows:
+                yield rows
+
+
+@torch.no_grad()
+def predict_run(ckpt_dir: str | Path, run: str | Path, out: str | Path, *, split: str = "val", batch_size: int = 16,
+                device: str = "auto", images: bool = True, n_curve_points: int = 11, amp: bool = True,
+                decode_mode: str = "plain", row_group_size: int = 256) -> PredictResult:
+    """Predict for the rows of `run` (one split, or all) and write them to the parquet file `out`."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; one of {SPLITS}")
+    if decode_mode not in DECODE_MODES:
+        raise ValueError(f"unknown decode mode {decode_mode!r}; one of {DECODE_MODES}")
+    dev = pick_device(device)
+    model, state = load_trained(ckpt_dir, dev)
+    cfg = state["config"]
+    enc = state["encoding"]
+    fr = split_fractions(cfg["val_fraction"])
+    if split != "all" and split not in fr:
+        raise ValueError(f"the checkpoint was trained without a {split!r} split (val_fraction {cfg['val_fraction']})")
+
+    def keep(r: Mapping[str, Any]) -> bool:
+        return split == "all" or split_of(r["video_id"], fr, cfg["split_seed"]) == split
+
+    autocast, _ = amp_context(dev, amp)
+    run, out = Path(run), Path(out)
+    name = str(state["spec"].get("model", "model"))
+    result = PredictResult(out, 0, split)
+    pending: list[dict[str, Any]] = []
+    with atomic_path(out) as tmp:
+        writer = pq.ParquetWriter(tmp, TUPLE_SCHEMA)
+        try:
+            for rows in _row_batches(run, keep, batch_size):
+                items, good = [], []
+                for r in rows:
+                    try:
+                        items.append(decode_tuple(r, model.input_size, enc["a_max_frac"], enc["b_max_frac"]))
+                        good.append(r)
+                    except (ValueError, TypeError, cv2.error) as e:
+                        result.skipped.append((str(r["clip_id"]), f"{type(e).__name__}: {e}"))
+                if not good:
+                    continue
+                texts = texts_for_rows(good, cfg["text_mode"])
+                images_t = torch.stack([it["image"] for it in items]).to(dev)  # (B, 3, H, W)
+                with autocast():
+                    o = model(images_t, [texts[str(r["clip_id"])] for r in good])
+                heat = torch.sigmoid(o.heat_logits.float()).cpu().numpy()  # (B, H, W)
+                vecs = o.params.float().cpu().numpy()  # (B, 10)
+                for r, hm, v in zip(good, heat, vecs):
+                    pending.append(prediction_record(r, hm, v, a_max_frac=enc["a_max_frac"],
+                                                     b_max_frac=enc["b_max_frac"], n_curve_points=n_curve_points,
+                                                     model_name=name, keep_image=images, decode_mode=decode_mode))
+                if len(pending) >= row_group_size:
+                    writer.write_table(pa.Table.from_pylist(pending, schema=TUPLE_SCHEMA))
+                    result.rows += len(pending)
+                    pending = []
+            if pending:
+                writer.write_table(pa.Table.from_pylist(pending, schema=TUPLE_SCHEMA))
+                result.rows += len(pending)
+        finally:
+            writer.close()
+    if result.skipped:
+        log.warning("%d row(s) could not be decoded and were left out", len(result.skipped))
+    log.info("wrote %d predictions (%s split of %s) to %s", result.rows, split, run, out)
+    return result
