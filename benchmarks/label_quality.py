@@ -52,6 +52,10 @@ VARIANTS: dict[str, dict] = {
         "homography.refine_direct": False,
         "homography.polish_iters": 0,
         "homography.sift_contrast": 0.04,
+        "homography.links": "features",  # detect + match on every pair, not our flow links
+        "homography.refine": "features",
+        "homography.chain_level": 0,
+        "frames.max_obs_frames": 0,
     },
 }
 
@@ -134,6 +138,14 @@ def summarize(name: str, scores: list[ClipScore]) -> dict:
     }
 
 
+def _value(text: str):
+    """A --variant value: JSON when it parses (numbers, true/false, lists), else the string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", type=int, default=50)
@@ -155,8 +167,7 @@ def main() -> None:
     variants = {k: VARIANTS[k] for k in args.variants.split(",") if k}
     for spec in args.variant:
         name, _, kvs = spec.partition(":")
-        variants[name] = {k: json.loads(v) if v[:1] in "0123456789-[{tf" else v
-                          for k, v in (kv.split("=", 1) for kv in kvs.split(",") if kv)}
+        variants[name] = {k: _value(v) for k, v in (kv.split("=", 1) for kv in kvs.split(",") if kv)}
     rows = []
     for name, ov in variants.items():
         scores = run_variant(name, ov, root, gts)

@@ -27,7 +27,10 @@ class Sampled:
 
     def __init__(self, seed: int, motion: str):
         spec = random_spec(np.random.default_rng(seed), interaction="hand", motion=motion)
-        cfg = FramesConfig()
+        # the detector's figures (RESULTS.md) were measured with the observation span sampled at
+        # 10 fps; the pipeline's default is 5 fps since flow links made that enough for the
+        # homography — raw video with the offline detector wants `--set frames.fps=10`
+        cfg = FramesConfig(fps=10.0)
         r = ClipRenderer(spec)
         times, _, self.i_inter, _ = sample_times(spec.t_obs, spec.t_inter, cfg.fps, cfg.track_fps,
                                                  cfg.track_seconds)

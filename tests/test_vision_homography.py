@@ -1,4 +1,5 @@
-"""Homography links and chains against known warps of a real textured image."""
+"""Homography links and chains against known warps of a real textured image, with features and
+with sparse flow."""
 
 from __future__ import annotations
 
@@ -56,7 +57,11 @@ def noise_frame(seed: int) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, size=(H, W), dtype=np.uint8)
 
 
-CFG = HomographyConfig(feature="sift", n_features=1500, method="magsac", reproj_px=1.0)
+# The features path (detect + match on every link, full resolution), as the chain ran before
+# flow links; the flow path (the default) has its own tests below.
+CFG = HomographyConfig(feature="sift", n_features=1500, method="magsac", reproj_px=1.0, links="features",
+                       refine="features", chain_level=0)
+FLOW = HomographyConfig(method="magsac", reproj_px=1.0)  # the defaults: flow links, coarse chain
 
 
 def test_identity_warp_gives_identity(frame):
@@ -297,3 +302,163 @@ def test_unhealthy_refinement_falls_back_to_the_chain(base, monkeypatch):
     assert [lk.kind for lk in res.links].count("refine") == 1
     for k in plain.H_to_obs:
         np.testing.assert_allclose(res.H_to_obs[k], plain.H_to_obs[k])
+
+
+# ----------------------------------------------------------------------------- flow links
+
+def test_pyramid_level_convention_and_rescaling(frame):
+    """Pixel (x, y) of the full image sits at (x, y) / 2 one pyrDown level down, and a
+    homography estimated between the smaller images, restated at full resolution, is the
+    full-resolution one."""
+    ys, xs = np.mgrid[0:H, 0:W]
+    blob = (200 * np.exp(-((xs - 101.3) ** 2 + (ys - 60.7) ** 2) / (2 * 3.0 ** 2))).astype(np.uint8)
+    small = cv2.pyrDown(blob).astype(np.float64)
+    sy, sx = np.mgrid[0:small.shape[0], 0:small.shape[1]]
+    centre = np.array([(sx * small).sum(), (sy * small).sum()]) / small.sum()
+    # (0.05 px tells it from the pixel-area convention, (x + 0.5) / 2 - 0.5, which is 0.25 px off)
+    np.testing.assert_allclose(centre, hg.project_points(hg.level_scale(1), [[101.3, 60.7]])[0], atol=0.05)
+
+    M = np.array([[1.02, 0.02, -6.0], [-0.015, 0.99, 4.5], [2e-5, -1e-5, 1.0]])
+    warped = cv2.warpPerspective(frame, M, (W, H))
+    lk = hg.estimate_homography_flow(cv2.pyrDown(frame), cv2.pyrDown(warped), None, None, FLOW)
+    assert lk.ok, lk.reason
+    assert hg.corner_error(hg.rescale_homography(lk.H, 1), np.linalg.inv(M), (H, W)) < 0.6
+
+
+def test_flow_link_recovers_identity_and_a_known_homography(frame):
+    lk = hg.estimate_homography_flow(frame, frame, None, None, FLOW)
+    assert lk.ok and lk.method == "flow", lk.reason
+    assert hg.corner_error(lk.H, np.eye(3), frame.shape) < 0.05
+    assert lk.n_inliers >= FLOW.min_inliers
+    M = np.array([[1.02, 0.02, -4.5], [-0.015, 0.99, 3.25], [2e-5, -1e-5, 1.0]])
+    warped = cv2.warpPerspective(frame, M, (W, H))
+    lk = hg.estimate_homography_flow(frame, warped, None, None, FLOW)
+    assert lk.ok, lk.reason
+    assert hg.corner_error(lk.H, np.linalg.inv(M), frame.shape) < 0.3
+
+
+def test_flow_chain_maps_every_frame_into_obs(base):
+    Ms = [camera(k) for k in range(12)]
+    grays = [render(base, M) for M in Ms]
+    i_obs, i_inter, i_end = 0, 7, 11
+    res = hg.build_chain(grays, [None] * 12, i_obs, i_inter, i_end, FLOW)
+    assert res.ok, res.reason
+    assert res.refined and res.skipped == [] and res.unreached == []
+    assert sorted(res.H_to_obs) == list(range(12))
+    err = {k: hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) for k in range(12)}
+    # F_inter (refined at full resolution) and the tracking window are sub-pixel; the coarse
+    # observation-span links only had to seed the refinement
+    assert max(err[k] for k in range(i_inter, i_end + 1)) < 0.3, err
+    assert max(err[k] for k in range(i_obs, i_inter)) < 1.5, err
+    chain = [lk for lk in res.links if lk.kind == "chain"]
+    assert len(chain) == 7 and all(lk.level == 1 and lk.method == "flow" and lk.ok for lk in chain)
+    assert [(lk.kind, lk.level) for lk in res.links if lk.kind != "chain"] == [("refine", 0)] + [("direct", 0)] * 4
+    assert all(lk.method == "flow" for lk in res.links)  # nothing needed the features retry
+
+
+def test_flow_direct_links_are_seeded_by_the_previous_frame(base):
+    """Direct links reach frames whose motion from F_inter is far beyond one LK search: each
+    starts from the previous frame's homography."""
+    cfg = dataclasses.replace(FLOW, flow_levels=0, flow_fallback=False, chain_level=0)
+    Ms = [camera(k, dx=2.5, dy=0.0, rot_deg=0.0, zoom=0.0) for k in range(14)]
+    grays = [render(base, M) for M in Ms]
+    res = hg.build_chain(grays, [None] * 14, 0, 1, 13, cfg)
+    assert res.ok and res.unreached == [] and res.skipped == [], res.reason
+    direct = [lk for lk in res.links if lk.kind == "direct"]
+    assert len(direct) == 12 and all(lk.ok for lk in direct)
+    for k in range(2, 14):
+        assert hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) < 0.3, k
+    # the same pair without the seed: 30 px is out of reach of one pyramid-less LK search
+    cold = hg.estimate_homography_flow(grays[1], grays[13], None, None, cfg)
+    assert not cold.ok or hg.corner_error(cold.H, truth_to_obs(Ms, 13, 1), (H, W)) > 5.0
+
+
+def test_broken_flow_link_is_retried_with_features(frame):
+    cfg = dataclasses.replace(FLOW, flow_levels=0, chain_level=0)
+    far = cv2.warpAffine(frame, np.float32([[1, 0, 40], [0, 1, -15]]), (W, H))  # out of LK's reach
+    res = hg.build_chain([frame, far], [None, None], 0, 1, 1, cfg)
+    assert res.ok and res.refined, res.reason
+    chain = [(lk.method, lk.ok) for lk in res.links if lk.kind == "chain"]
+    assert chain == [("flow", False), ("features", True)]  # the broken attempt stays on the record
+    truth = np.array([[1.0, 0, -40.0], [0, 1.0, 15.0], [0, 0, 1.0]])
+    assert hg.corner_error(res.H_to_obs[1], truth, (H, W)) < 0.3
+    off = hg.build_chain([frame, far], [None, None], 0, 1, 1, dataclasses.replace(cfg, flow_fallback=False))
+    assert not off.ok and "F_inter" in off.reason and 1 not in off.H_to_obs
+
+
+def test_flow_mask_removes_an_independently_moving_patch(frame):
+    M = np.array([[1.0, 0.0, 6.0], [0.0, 1.0, -4.0], [0.0, 0.0, 1.0]])
+    b = cv2.warpPerspective(frame, M, (W, H))
+    patch = frame[20:160, 20:170]
+    a = frame.copy()
+    a[30:170, 10:160] = patch
+    b[30:170, 14:164] = patch  # the 'hand' moves by (+4, 0) while the camera moves by (+6, -4)
+    cfg = dataclasses.replace(FLOW, flow_fallback=False)
+    ma = boxes_mask(a.shape, [Box(10, 30, 160, 170)], pad_px=4)
+    mb = boxes_mask(b.shape, [Box(14, 30, 164, 170)], pad_px=4)
+    lk = hg.estimate_homography_flow(a, b, ma, mb, cfg)
+    assert lk.ok, lk.reason
+    assert hg.corner_error(lk.H, np.linalg.inv(M), a.shape) < 0.3
+    fa = hg.FlowFrame(a, ma)
+    c = np.rint(fa.corners(cfg)).astype(int)
+    assert len(c) > 30 and np.all(ma[c[:, 1], c[:, 0]] == 255)  # no corner on the masked patch
+    pa, pb = hg.flow_correspondences(fa, hg.FlowFrame(b, mb), fa.corners(cfg), cfg)
+    r = np.rint(pb).astype(int)
+    assert len(pb) > 30 and np.all(mb[r[:, 1], r[:, 0]] == 255)  # none lands on it in b either
+
+
+def test_flow_never_makes_a_homography_of_a_textureless_wall():
+    blank = np.full((H, W), 128, np.uint8)
+    lk = hg.estimate_homography_flow(blank, blank, None, None, FLOW)
+    assert not lk.ok and lk.H is None and "textureless" in lk.reason
+    smooth = np.tile(np.linspace(60, 200, W).astype(np.uint8), (H, 1))
+    lk = hg.estimate_homography_flow(smooth, smooth, None, None, FLOW)
+    assert not lk.ok and lk.H is None and "textureless" in lk.reason
+    rng = np.random.default_rng(5)  # the wall with sensor noise, moved: the noise does not move with it
+    walls = [np.clip(np.roll(smooth, 3 * k, axis=1) + rng.normal(0, 2, smooth.shape), 0, 255).astype(np.uint8)
+             for k in range(4)]
+    res = hg.build_chain(walls, [None] * 4, 0, 2, 3, FLOW)
+    assert not res.ok and res.reason and 2 not in res.H_to_obs
+    res = hg.build_chain([blank] * 4, [None] * 4, 0, 2, 3, FLOW)
+    assert not res.ok and 2 not in res.H_to_obs
+
+
+def test_flow_tracking_window_skips_a_corrupted_frame(base):
+    Ms = [camera(k) for k in range(10)]
+    grays = [render(base, M) for M in Ms]
+    grays[7] = noise_frame(4)
+    cfg = dataclasses.replace(FLOW, max_skips=1)
+    res = hg.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
+    assert res.ok and res.skipped == [7] and res.unreached == [], res.reason
+    for k in (5, 6, 8, 9):
+        assert hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) < 0.3, k
+    fail = hg.build_chain(grays, [None] * 10, 0, 5, 9, dataclasses.replace(cfg, policy="fail"))
+    assert not fail.ok and "5->7" in fail.reason and 7 not in fail.H_to_obs
+    grays[8] = noise_frame(5)  # two in a row: more than max_skips, but F_inter still reaches 9
+    res = hg.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
+    assert res.ok and res.skipped == [] and res.unreached == [7, 8]
+    assert hg.corner_error(res.H_to_obs[9], truth_to_obs(Ms, 9), (H, W)) < 0.3
+
+
+def test_flow_config_errors():
+    for bad in (dict(links="sift"), dict(refine="orb"), dict(chain_level=-1), dict(flow_win=14),
+                dict(flow_corners=2)):
+        with pytest.raises(ConfigError):
+            hg.check_config(dataclasses.replace(FLOW, **bad))
+
+
+def test_long_observation_spans_are_sampled_to_the_cap():
+    from textaff_pipeline.config import FramesConfig
+    from textaff_pipeline.stages.frames import clip_times
+
+    cfg = FramesConfig(fps=5.0, track_fps=15.0, track_seconds=1.0, max_obs_frames=11)
+    times, i_obs, i_inter, i_end = clip_times(1.0, 3.0, cfg)  # 2 s at 5 fps: 11 frames, at the cap
+    assert (i_obs, i_inter, i_end) == (0, 10, 25)
+    np.testing.assert_allclose(np.diff(times[:11]), 0.2, atol=1e-9)
+    times, i_obs, i_inter, i_end = clip_times(1.0, 9.0, cfg)  # 8 s: 11 frames 0.8 s apart, ends exact
+    assert i_inter == 10 and i_end - i_inter == 15
+    assert times[0] == 1.0 and times[i_inter] == 9.0
+    np.testing.assert_allclose(np.diff(times[:11]), 0.8, atol=1e-9)
+    np.testing.assert_allclose(np.diff(times[i_inter:]), 1.0 / 15.0, atol=1e-9)  # window untouched
+    uncapped = clip_times(1.0, 9.0, dataclasses.replace(cfg, max_obs_frames=0))
+    assert uncapped[2] == 40

@@ -17,10 +17,11 @@ import yaml
 class FramesConfig:
     width: int = 456  # sampled frame size; every coordinate in a tuple is in these pixels
     height: int = 256
-    fps: float = 10.0  # sampling rate between t_obs and t_inter (homography chain)
+    fps: float = 5.0  # sampling rate between t_obs and t_inter (homography chain)
     track_fps: float = 15.0  # sampling rate of the tracking window after t_inter
     track_seconds: float = 1.0  # tracking window length (the paper: 1 s)
     max_span_seconds: float = 30.0  # clips with t_inter - t_obs longer than this are refused
+    max_obs_frames: int = 41  # t_obs..t_inter sampled at a lower rate when `fps` would give more (0: no cap)
 
 
 @dataclass(frozen=True)
@@ -95,10 +96,11 @@ class HomographyConfig:
     links: str = "flow"  # frame-to-frame links: "flow" (LK on masked corners) | "features" (detect + match)
     refine: str = "flow"  # the direct F_inter -> F_obs refinement: "flow" | "features"
     chain_level: int = 1  # obs-span chain this many pyramid levels down (it only seeds the refinement)
-    flow_corners: int = 300  # corners per frame for flow links (Shi-Tomasi, masked)
-    flow_win: int = 21  # LK window, pixels
+    flow_corners: int = 200  # corners per frame for flow links (Shi-Tomasi, masked)
+    flow_win: int = 15  # LK window, pixels
     flow_levels: int = 3  # LK pyramid levels
-    flow_fb_px: float = 1.0  # forward-backward consistency of a flow correspondence (0: no check)
+    flow_seeded_levels: int = 1  # ... for a link that starts from a predicted homography
+    flow_fb_px: float = 0.0  # forward-backward consistency of a flow correspondence (0: no check)
     flow_min_eig: float = 1e-3  # LK corner strength floor (OpenCV's per-pixel minimum eigenvalue)
     flow_fallback: bool = True  # a broken flow link is retried with features before it counts as broken
 

@@ -21,6 +21,21 @@ from .base import ALL, DIED, ExecutorConfig, Problems, ShardOutcome, Tick, colle
 log = logging.getLogger(__name__)
 
 
+def limit_threads() -> None:
+    """One thread per worker for OpenCV and the BLAS/OpenMP pools: per-core figures, and no
+    oversubscription (unbounded OpenBLAS threads made the contact stage's GMM ~20x slower here).
+    The environment variables only reach libraries loaded after this call (pool workers)."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OPENCV_FOR_THREADS_NUM"):
+        os.environ[var] = "1"
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
+
+
 def _worker(run_dir: str, unit: str, q, pass_name: str = ALL) -> ShardOutcome:
     def tick(clip_id: str, ok: bool) -> None:
         q.put((clip_id, ok))
@@ -34,6 +49,7 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
     not finish)."""
     run_dir = str(run_dir)
     if workers <= 1:
+        limit_threads()
         return collect([run_shard(run_dir, u.name, on_clip=on_clip, executor="local", pass_name=pass_name)
                         for u in units])
 
@@ -55,7 +71,7 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
         t = threading.Thread(target=drain, daemon=True)
         t.start()
         try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_threads) as pool:
                 futs: dict[Future, str] = {pool.submit(_worker, run_dir, u.name, q, pass_name): u.name
                                            for u in units}
                 for f in as_completed(futs):

@@ -1,5 +1,6 @@
 """The homography chain: every used frame mapped into F_obs, with hands and held objects
-masked out of feature matching (vision/homography.py does the math)."""
+masked out of the correspondences (vision/homography.py does the math: sparse flow links by
+default, features as the retry and the alternative, `homography.links`)."""
 
 from __future__ import annotations
 
@@ -9,18 +10,19 @@ import numpy as np
 
 from ..types import ClipError, ClipRef, ClipState
 from ..vision.handobj import moving_boxes
-from ..vision.homography import build_chain
+from ..vision.homography import build_chain, check_config
 from ..vision.masks import boxes_mask
 from .base import StageContext
 
 
 class HomographyStage:
     name = "homography"
-    version = "1"
+    version = "2"
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.homography
         self.det_cfg = ctx.config.detect
+        check_config(self.cfg)  # a bad config fails the shard here, not every clip
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -40,6 +42,9 @@ class HomographyStage:
         state.quality["hom_inliers"] = [int(ln.n_inliers) for ln in obs_links]
         state.quality["hom_skipped"] = len(chain.skipped)
         state.quality["hom_refined"] = bool(chain.refined)
+        # broken flow links retried with features (each costs a feature detection or two)
+        state.quality["hom_retried"] = sum(1 for ln in chain.links if ln.method == "flow" and not ln.ok) \
+            if cfg.flow_fallback else 0
         if obs_links:
             state.quality["hom_reproj_px"] = float(obs_links[-1].inlier_rmse)
         if not chain.ok or state.i_inter not in chain.H_to_obs:

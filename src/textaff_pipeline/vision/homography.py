@@ -8,22 +8,46 @@ Conventions
   cannot be estimated has H = None and ok = False, and a chain that cannot reach F_inter has
   ok = False with the reason.
 
+Two ways to estimate one link (`HomographyConfig.links`, and `.refine` for the refinement):
+- "flow": Shi-Tomasi corners of image a (masked) followed into image b by pyramidal
+  Lucas-Kanade, kept when they land outside b's mask (and, with `flow_fb_px` > 0, come back
+  to within that of where they started). A link seeded by a predicted homography starts each
+  corner there and searches only `flow_seeded_levels` pyramid levels (the prediction leaves
+  only its residual); an unseeded one searches `flow_levels`. On the static background of
+  nearby frames this is sub-pixel and costs a millisecond or two; corners weaker than
+  `flow_min_eig` (a blank or smooth wall) are not followed at all. With `flow_fallback`, a
+  broken flow link is retried with features before it counts as broken.
+- "features": keypoints + descriptors (SIFT, ORB, SURF) matched with Lowe's ratio test.
+Either way the correspondences go to the robust estimator (`method`, `reproj_px`), a short
+least-squares polish, and the same health checks (link_health, inlier count, RMSE, spread).
+
 The chain (build_chain): frames[i_obs..i_inter] are sampled between t_obs and t_inter and
-frames[i_inter..i_end] are the tracking window. Links are estimated between backbone frames
-`stride` positions apart, walking from F_obs to F_inter and from F_inter to the end of the
-window; a broken link is handled by `HomographyConfig.policy`:
+frames[i_inter..i_end] are the tracking window. Observation-span links join backbone frames
+`stride` positions apart, walking from F_obs to F_inter, on images `chain_level` pyramid levels
+down (every figure of a link is reported in full-resolution pixels); a flow link is seeded with
+the previous link's motion. A broken link is handled by `HomographyConfig.policy`:
 - "skip": the bad frame is bridged over (the next backbone frame is linked to the last good
   one), at most `max_skips` frames in a row. F_inter itself cannot be skipped: if it cannot be
   linked the chain fails. In the tracking window, frames after a gap longer than `max_skips`
   are left unreached (listed in ChainResult.unreached) and have no H.
 - "fail": the first broken link fails the chain.
-With `refine_direct`, the chained H_inter->obs is refined once by matching F_inter, warped into
-F_obs by the chain, against F_obs itself and composing the residual; an unhealthy refinement
-link leaves the chain's estimate in place (ChainResult.refined = False). With `track_direct`,
-every tracking frame is also matched to F_inter directly (features are cached, so this costs
-one matching per frame); a healthy direct link replaces the chained one, which stays as the
-fallback, and can reach frames the chain could not bridge to.
-Keypoints and descriptors are computed once per frame position and reused by every link.
+With `refine_direct`, the chained H_inter->obs is refined once, at full resolution, by matching
+F_inter, warped into F_obs by the chain (a flow refinement is seeded by it), against F_obs
+itself and composing the residual; an
+unhealthy refinement leaves the chain's estimate in place (ChainResult.refined = False). The
+chain only has to bring F_inter within reach of that one match, which is why it may run on
+smaller images and fewer frames.
+
+The tracking window, at full resolution:
+- links "flow" with `track_direct`: each frame is linked to F_inter itself (no drift along
+  the window), seeded by the previous frame's homography; a frame whose direct link breaks is
+  linked to the last frame reached instead ("track" link). Frames that neither reaches are
+  skipped; more than `max_skips` of them in a row are listed as unreached.
+- otherwise: links walk forward from F_inter like the observation span (positions off the
+  stride grid are linked to the backbone frame before them), and with `track_direct` every
+  frame is also matched to F_inter directly; a healthy direct link replaces the chained one.
+Per-frame work (the downscaled image and mask, corners, keypoints and descriptors) is computed
+once per frame position and level and reused by every link.
 """
 
 from __future__ import annotations
@@ -41,6 +65,9 @@ from ..config import ConfigError, HomographyConfig
 log = logging.getLogger(__name__)
 
 _EPS_W = 1e-8  # homogeneous coordinates at or below this are "at infinity"
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+_CORNER_QUALITY = 0.001  # Shi-Tomasi: corners at least this fraction of the strongest one (flow_min_eig is the floor)
+_SPACING = 0.25  # corner spacing, as a fraction of the side of the image area per corner
 
 
 # ----------------------------------------------------------------------------- registries
@@ -86,19 +113,31 @@ METHODS: dict[str, int] = {
 }
 
 POLICIES = ("skip", "fail")
+LINK_KINDS = ("flow", "features")  # HomographyConfig.links / .refine
 
 
 def check_config(cfg: HomographyConfig) -> None:
-    """Raise ConfigError for an unknown feature / method / policy, or a feature this OpenCV
-    build lacks (call it at stage setup so a bad config fails the shard, not every clip)."""
+    """Raise ConfigError for an unknown feature / method / policy / link kind, a feature this
+    OpenCV build lacks, or an out-of-range number (call it at stage setup so a bad config fails
+    the shard, not every clip)."""
     if cfg.feature not in FEATURES:
         raise ConfigError(f"homography.feature={cfg.feature!r}; known: {sorted(FEATURES)}")
     if cfg.method not in METHODS:
         raise ConfigError(f"homography.method={cfg.method!r}; known: {sorted(METHODS)}")
     if cfg.policy not in POLICIES:
         raise ConfigError(f"homography.policy={cfg.policy!r}; known: {list(POLICIES)}")
+    for name in ("links", "refine"):
+        if getattr(cfg, name) not in LINK_KINDS:
+            raise ConfigError(f"homography.{name}={getattr(cfg, name)!r}; known: {list(LINK_KINDS)}")
     if cfg.stride < 1:
         raise ConfigError(f"homography.stride must be >= 1, got {cfg.stride}")
+    if not 0 <= cfg.chain_level <= 4:
+        raise ConfigError(f"homography.chain_level must be in 0..4, got {cfg.chain_level}")
+    if cfg.flow_win < 5 or cfg.flow_win % 2 == 0:
+        raise ConfigError(f"homography.flow_win must be an odd number >= 5, got {cfg.flow_win}")
+    if cfg.flow_levels < 0 or cfg.flow_seeded_levels < 0 or cfg.flow_corners < 4:
+        raise ConfigError(f"homography.flow_levels and flow_seeded_levels must be >= 0 and flow_corners >= 4, "
+                          f"got {cfg.flow_levels}, {cfg.flow_seeded_levels} and {cfg.flow_corners}")
     _detector(cfg.feature, cfg.n_features, cfg.sift_contrast)
 
 
@@ -157,6 +196,21 @@ def corner_error(H_est: np.ndarray, H_true: np.ndarray, shape: tuple[int, int]) 
     return float(np.max(np.linalg.norm(project_points(H_est, c) - project_points(H_true, c), axis=1)))
 
 
+def level_scale(level: int) -> np.ndarray:
+    """The (3, 3) map from full-resolution pixels to pixels `level` pyramid levels down
+    (cv2.pyrDown keeps every second pixel, so pixel i of the smaller image is pixel 2i)."""
+    f = 0.5 ** int(level)
+    return np.diag([f, f, 1.0])
+
+
+def rescale_homography(H: np.ndarray, level: int) -> np.ndarray:
+    """A homography between images `level` pyramid levels down, in full-resolution pixels."""
+    if level == 0:
+        return normalize(H)
+    S = level_scale(level)
+    return normalize(np.linalg.inv(S) @ np.asarray(H, dtype=np.float64) @ S)
+
+
 # ----------------------------------------------------------------------------- features
 
 @dataclass(frozen=True)
@@ -170,16 +224,20 @@ class FrameFeatures:
         return int(self.pts.shape[0])
 
 
-def detect_features(gray: np.ndarray, mask: np.ndarray | None, cfg: HomographyConfig) -> FrameFeatures:
-    """Keypoints + descriptors of one (H, W) uint8 image, only where mask == 255."""
+def _check_image(gray: np.ndarray, mask: np.ndarray | None, who: str) -> tuple[np.ndarray, np.ndarray | None]:
     g = np.ascontiguousarray(gray)
     if g.ndim != 2 or g.dtype != np.uint8:
-        raise ValueError(f"detect_features wants an (H, W) uint8 image, got {g.shape} {g.dtype}")
-    m = None
-    if mask is not None:
-        if mask.shape != g.shape:
-            raise ValueError(f"mask shape {mask.shape} != image shape {g.shape}")
-        m = np.ascontiguousarray(mask, dtype=np.uint8)
+        raise ValueError(f"{who} wants an (H, W) uint8 image, got {g.shape} {g.dtype}")
+    if mask is None:
+        return g, None
+    if mask.shape != g.shape:
+        raise ValueError(f"mask shape {mask.shape} != image shape {g.shape}")
+    return g, np.ascontiguousarray(mask, dtype=np.uint8)
+
+
+def detect_features(gray: np.ndarray, mask: np.ndarray | None, cfg: HomographyConfig) -> FrameFeatures:
+    """Keypoints + descriptors of one (H, W) uint8 image, only where mask == 255."""
+    g, m = _check_image(gray, mask, "detect_features")
     kps, desc = _detector(cfg.feature, cfg.n_features, cfg.sift_contrast).detectAndCompute(g, m)
     if desc is None or len(kps) == 0:
         return FrameFeatures(np.zeros((0, 2), np.float32), None, g.shape)
@@ -214,6 +272,114 @@ def match_features(fa: FrameFeatures, fb: FrameFeatures, ratio: float, norm: int
     return fa.pts[ia], fb.pts[ib]
 
 
+# ----------------------------------------------------------------------------- sparse flow
+
+class FlowFrame:
+    """One image prepared for flow links: the gray image, its mask, and its corners (found on
+    first use, once; at most `n_corners`, default cfg.flow_corners)."""
+
+    def __init__(self, gray: np.ndarray, mask: np.ndarray | None, n_corners: int | None = None):
+        self.gray, self.mask = _check_image(gray, mask, "FlowFrame")  # (H, W) uint8, mask or None
+        self.n_corners = n_corners
+        self._corners: np.ndarray | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.gray.shape  # type: ignore[return-value]
+
+    def corners(self, cfg: HomographyConfig) -> np.ndarray:
+        """Up to n_corners (default cfg.flow_corners) Shi-Tomasi corners where mask == 255.
+        -> (N, 2) float32"""
+        if self._corners is None:
+            self._corners = detect_corners(self.gray, self.mask, cfg, self.n_corners)
+        return self._corners
+
+
+def _min_distance(shape: tuple[int, int], n: int) -> int:
+    """Corner spacing that lets n corners spread over the whole image."""
+    return max(3, int(round(_SPACING * np.sqrt(shape[0] * shape[1] / max(1, n)))))
+
+
+def detect_corners(gray: np.ndarray, mask: np.ndarray | None, cfg: HomographyConfig,
+                   n: int | None = None) -> np.ndarray:
+    """Shi-Tomasi corners of an (H, W) uint8 image where mask == 255 (at most n, default
+    cfg.flow_corners, spread out). -> (N, 2) float32"""
+    g, m = _check_image(gray, mask, "detect_corners")
+    n = int(cfg.flow_corners if n is None else n)
+    pts = cv2.goodFeaturesToTrack(g, maxCorners=n, qualityLevel=_CORNER_QUALITY,
+                                  minDistance=_min_distance(g.shape, n), mask=m, blockSize=3)
+    if pts is None:
+        return np.zeros((0, 2), np.float32)
+    return pts.reshape(-1, 2).astype(np.float32)
+
+
+def _lk(a: np.ndarray, b: np.ndarray, pts: np.ndarray, init: np.ndarray, cfg: HomographyConfig, levels: int
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK from image a to image b, starting at `init`. (N, 2) -> ((N, 2), ok (N,))"""
+    win = int(cfg.flow_win)
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(
+        a, b, pts.reshape(-1, 1, 2), init.reshape(-1, 1, 2).copy(), winSize=(win, win),
+        maxLevel=int(levels), criteria=_LK_CRITERIA, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        minEigThreshold=float(cfg.flow_min_eig))
+    nxt = nxt.reshape(-1, 2)
+    ok = (st.reshape(-1) == 1) & np.isfinite(nxt).all(axis=1)
+    return nxt, ok
+
+
+def flow_correspondences(fa: FlowFrame, fb: FlowFrame, pts_a: np.ndarray, cfg: HomographyConfig,
+                         H_init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Follow points of image a into image b. H_init (b into a), when given, predicts where they
+    land. Kept: LK converged, the backward flow returns within cfg.flow_fb_px (when > 0), and
+    the point lands inside b where b's mask is 255. pts_a (N, 2) -> (pts_a (M, 2), pts_b (M, 2))
+    float32."""
+    pa = np.ascontiguousarray(pts_a, dtype=np.float32).reshape(-1, 2)
+    empty = np.zeros((0, 2), np.float32)
+    if pa.shape[0] == 0:
+        return empty, empty
+    init, levels = pa, cfg.flow_levels
+    if H_init is not None:
+        guess = project_points(np.linalg.inv(np.asarray(H_init, dtype=np.float64)), pa)  # (N, 2)
+        if np.isfinite(guess).all():  # seeded: only the residual motion is left to search
+            init, levels = guess.astype(np.float32), min(cfg.flow_levels, cfg.flow_seeded_levels)
+    pb, ok = _lk(fa.gray, fb.gray, pa, init, cfg, levels)
+    if cfg.flow_fb_px > 0 and ok.any():
+        back, ok_b = _lk(fb.gray, fa.gray, pb[ok], pa[ok], cfg, levels)
+        fb_ok = ok_b & (np.linalg.norm(back - pa[ok], axis=1) <= cfg.flow_fb_px)
+        ok[np.flatnonzero(ok)] = fb_ok
+    h, w = fb.shape
+    r = np.rint(pb).astype(np.int64)  # (N, 2) pixel each point lands in
+    inside = ok & (r[:, 0] >= 0) & (r[:, 0] < w) & (r[:, 1] >= 0) & (r[:, 1] < h)
+    if fb.mask is not None:
+        idx = np.flatnonzero(inside)
+        inside[idx] = fb.mask[r[idx, 1], r[idx, 0]] == 255
+    return pa[inside], pb[inside].astype(np.float32)
+
+
+def estimate_flow(fa: FlowFrame, fb: FlowFrame, cfg: HomographyConfig, H_init: np.ndarray | None = None
+                  ) -> LinkResult:
+    """The homography mapping image b into image a from corners of a followed into b by sparse
+    optical flow (H_init: a predicted b -> a homography to start from), health-checked."""
+    corners = fa.corners(cfg)
+    n_a = int(corners.shape[0])
+    if n_a < 4:
+        return LinkResult(None, n_a, 0, 0, 0, float("nan"), False,
+                          f"too few trackable corners ({n_a}); textureless or fully masked", method="flow")
+    pts_a, pts_b = flow_correspondences(fa, fb, corners, cfg, H_init)
+    m = int(pts_a.shape[0])
+    lk = fit_link(pts_a, pts_b, fb.shape, cfg, n_a, m,
+                  f"too few flow correspondences ({m} of {n_a} corners); textureless, masked or lost")
+    lk.method = "flow"
+    return lk
+
+
+def estimate_homography_flow(gray_a: np.ndarray, gray_b: np.ndarray, mask_a: np.ndarray | None,
+                             mask_b: np.ndarray | None, cfg: HomographyConfig,
+                             H_init: np.ndarray | None = None) -> LinkResult:
+    """H mapping pixels of gray_b into gray_a by sparse flow. Images (H, W) uint8; masks (H, W)
+    uint8, 255 = use."""
+    return estimate_flow(FlowFrame(gray_a, mask_a), FlowFrame(gray_b, mask_b), cfg, H_init)
+
+
 # ----------------------------------------------------------------------------- one link
 
 @dataclass
@@ -221,9 +387,9 @@ class LinkResult:
     """One estimated homography between two images, with its health."""
 
     H: np.ndarray | None  # (3, 3) maps pixels of image b into image a; None when not estimated
-    n_kp_a: int
-    n_kp_b: int
-    n_matches: int  # after the ratio test
+    n_kp_a: int  # keypoints (features) or corners (flow) of image a
+    n_kp_b: int  # keypoints of image b (features) or correspondences found (flow)
+    n_matches: int  # after the ratio test (features) or the flow checks
     n_inliers: int
     inlier_rmse: float  # px, reprojection RMSE of the inliers (nan when not estimated)
     ok: bool
@@ -233,6 +399,8 @@ class LinkResult:
     pos_a: int = -1  # frame positions when the link belongs to a chain
     pos_b: int = -1
     kind: str = "pair"  # "pair" | "chain" | "track" | "refine" | "direct"
+    method: str = "features"  # "features" | "flow"
+    level: int = 0  # pyramid level it was estimated at (H and pixel figures are full resolution)
 
 
 def _fail(fa: FrameFeatures, fb: FrameFeatures, n_matches: int, reason: str) -> LinkResult:
@@ -299,15 +467,15 @@ def _polish(
     return H, inl
 
 
-def estimate_from_features(fa: FrameFeatures, fb: FrameFeatures, cfg: HomographyConfig) -> LinkResult:
-    """The homography mapping image b into image a from precomputed features, health-checked."""
-    if fa.n < 4 or fb.n < 4:
-        return _fail(fa, fb, 0, f"too few keypoints (a: {fa.n}, b: {fb.n}); textureless or fully masked")
-    pts_a, pts_b = match_features(fa, fb, cfg.ratio, FEATURES[cfg.feature].norm)  # (M, 2) each
+def fit_link(pts_a: np.ndarray, pts_b: np.ndarray, shape_b: tuple[int, int], cfg: HomographyConfig,
+             n_kp_a: int, n_kp_b: int, too_few: str | None = None) -> LinkResult:
+    """Robust homography b -> a from correspondences pts_a (M, 2) <-> pts_b (M, 2) of an image
+    b of shape (H, W): estimator, polish, health checks."""
     m = int(pts_a.shape[0])
     need = max(4, cfg.min_inliers)
     if m < need:
-        return _fail(fa, fb, m, f"too few matches after the ratio test ({m} < {need})")
+        reason = too_few or f"too few matches after the ratio test ({m} < {need})"
+        return LinkResult(None, n_kp_a, n_kp_b, m, 0, float("nan"), False, reason)
     method = METHODS[cfg.method]
     if method == cv2.LMEDS:
         H, inl = cv2.findHomography(pts_b, pts_a, method)
@@ -316,7 +484,7 @@ def estimate_from_features(fa: FrameFeatures, fb: FrameFeatures, cfg: Homography
             pts_b, pts_a, method, cfg.reproj_px, maxIters=cfg.max_iters, confidence=cfg.confidence
         )
     if H is None or inl is None or not np.all(np.isfinite(H)):
-        return _fail(fa, fb, m, f"{cfg.method} found no homography")
+        return LinkResult(None, n_kp_a, n_kp_b, m, 0, float("nan"), False, f"{cfg.method} found no homography")
     H = normalize(H)
     inl = inl.reshape(-1).astype(bool)  # (M,)
     if cfg.polish_iters > 0:
@@ -327,15 +495,23 @@ def estimate_from_features(fa: FrameFeatures, fb: FrameFeatures, cfg: Homography
         rmse = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
     else:
         rmse = float("nan")
-    spread = _hull_fraction(pts_b[inl], fb.shape)
-    reason, shift = link_health(H, fb.shape, cfg)
+    spread = _hull_fraction(pts_b[inl], shape_b)
+    reason, shift = link_health(H, shape_b, cfg)
     if reason is None and n_in < cfg.min_inliers:
         reason = f"too few inliers ({n_in} < {cfg.min_inliers})"
     if reason is None and not (rmse <= cfg.max_inlier_rmse_px):
         reason = f"inlier RMSE {rmse:.2f} px > {cfg.max_inlier_rmse_px:g}"
     if reason is None and spread < cfg.min_inlier_spread:
         reason = f"inliers cover {spread:.3f} of the image < {cfg.min_inlier_spread:g}"
-    return LinkResult(H, fa.n, fb.n, m, n_in, rmse, reason is None, reason, shift, spread)
+    return LinkResult(H, n_kp_a, n_kp_b, m, n_in, rmse, reason is None, reason, shift, spread)
+
+
+def estimate_from_features(fa: FrameFeatures, fb: FrameFeatures, cfg: HomographyConfig) -> LinkResult:
+    """The homography mapping image b into image a from precomputed features, health-checked."""
+    if fa.n < 4 or fb.n < 4:
+        return _fail(fa, fb, 0, f"too few keypoints (a: {fa.n}, b: {fb.n}); textureless or fully masked")
+    pts_a, pts_b = match_features(fa, fb, cfg.ratio, FEATURES[cfg.feature].norm)  # (M, 2) each
+    return fit_link(pts_a, pts_b, fb.shape, cfg, fa.n, fb.n)
 
 
 def estimate_homography(
@@ -345,8 +521,22 @@ def estimate_homography(
     mask_b: np.ndarray | None,
     cfg: HomographyConfig,
 ) -> LinkResult:
-    """H mapping pixels of gray_b into gray_a. Images (H, W) uint8; masks (H, W) uint8, 255 = use."""
+    """H mapping pixels of gray_b into gray_a with features (detect + match). Images (H, W)
+    uint8; masks (H, W) uint8, 255 = use. estimate_homography_flow is the flow counterpart."""
     return estimate_from_features(detect_features(gray_a, mask_a, cfg), detect_features(gray_b, mask_b, cfg), cfg)
+
+
+def _to_full(lk: LinkResult, level: int) -> LinkResult:
+    """A link estimated `level` pyramid levels down, restated in full-resolution pixels."""
+    if level == 0:
+        return lk
+    f = float(2 ** level)
+    if lk.H is not None:
+        lk.H = rescale_homography(lk.H, level)
+    lk.inlier_rmse *= f
+    lk.corner_shift_px *= f
+    lk.level = level
+    return lk
 
 
 # ----------------------------------------------------------------------------- the chain
@@ -368,17 +558,78 @@ class ChainResult:
         return min(used) if used else 0
 
 
-class _FeatureCache:
-    def __init__(self, grays: Sequence[np.ndarray], masks: Sequence[np.ndarray | None], cfg: HomographyConfig):
-        self._grays, self._masks, self._cfg = grays, masks, cfg
-        self._feats: dict[int, FrameFeatures] = {}
+def _shrink_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A mask one pyramid level down (pixel i <- pixel 2i), a pixel usable only when its
+    full-resolution neighbourhood is."""
+    m = cv2.erode(mask, np.ones((3, 3), np.uint8))[::2, ::2]
+    return np.ascontiguousarray(m[: shape[0], : shape[1]])
 
-    def __getitem__(self, k: int) -> FrameFeatures:
-        f = self._feats.get(k)
-        if f is None:
-            f = detect_features(self._grays[k], self._masks[k], self._cfg)
-            self._feats[k] = f
+
+class _Frames:
+    """Per-position, per-level work of one chain, computed on first use: the downscaled image
+    and mask, the flow frame (with its corners) and the features."""
+
+    def __init__(self, grays: Sequence[np.ndarray], masks: Sequence[np.ndarray | None], cfg: HomographyConfig):
+        self.grays, self.masks, self.cfg = grays, masks, cfg
+        self._img: dict[tuple[int, int], tuple[np.ndarray, np.ndarray | None]] = {}
+        self._flow: dict[tuple[int, int], FlowFrame] = {}
+        self._feats: dict[tuple[int, int], FrameFeatures] = {}
+
+    def image(self, k: int, level: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
+        """(gray (h, w) uint8, mask (h, w) uint8 or None) of position k, `level` levels down."""
+        if level == 0:
+            return self.grays[k], self.masks[k]
+        got = self._img.get((k, level))
+        if got is None:
+            g, m = self.image(k, level - 1)
+            small = cv2.pyrDown(g)
+            got = (small, None if m is None else _shrink_mask(m, small.shape))
+            self._img[(k, level)] = got
+        return got
+
+    def flow(self, k: int, level: int = 0) -> FlowFrame:
+        f = self._flow.get((k, level))
+        if f is None:  # half the corners per level down: the coarse chain only seeds the refinement
+            n = max(2 * self.cfg.min_inliers, self.cfg.flow_corners >> level)
+            f = FlowFrame(*self.image(k, level), n_corners=n)
+            self._flow[(k, level)] = f
         return f
+
+    def features(self, k: int, level: int = 0) -> FrameFeatures:
+        f = self._feats.get((k, level))
+        if f is None:
+            f = detect_features(*self.image(k, level), self.cfg)
+            self._feats[(k, level)] = f
+        return f
+
+
+class _Linker:
+    """Estimates the chain's links with the configured method (flow, with the features retry,
+    or features), records every attempt, and restates them in full-resolution pixels."""
+
+    def __init__(self, frames: _Frames, cfg: HomographyConfig, links: list[LinkResult]):
+        self.frames, self.cfg, self.links = frames, cfg, links
+
+    def link(self, a: int, b: int, kind: str, level: int = 0, H_init: np.ndarray | None = None) -> LinkResult:
+        """H mapping position b into position a (H_init: a full-resolution prediction)."""
+        cfg, fr = self.cfg, self.frames
+        if cfg.links == "flow":
+            init = None
+            if H_init is not None:
+                S = level_scale(level)
+                init = S @ np.asarray(H_init, dtype=np.float64) @ np.linalg.inv(S)
+            lk = self._record(estimate_flow(fr.flow(a, level), fr.flow(b, level), cfg, init), a, b, kind, level)
+            if lk.ok or not cfg.flow_fallback:
+                return lk
+            log.debug("flow link %d->%d broken (%s); retrying with features", a, b, lk.reason)
+        lk = estimate_from_features(fr.features(a, level), fr.features(b, level), cfg)
+        return self._record(lk, a, b, kind, level)
+
+    def _record(self, lk: LinkResult, a: int, b: int, kind: str, level: int) -> LinkResult:
+        lk.pos_a, lk.pos_b, lk.kind = a, b, kind
+        lk = _to_full(lk, level)
+        self.links.append(lk)
+        return lk
 
 
 def _backbone(start: int, stop: int, stride: int) -> list[int]:
@@ -400,23 +651,25 @@ class _Walk:
 def _walk(
     start: int,
     stop: int,
-    feats: _FeatureCache,
+    linker: _Linker,
     cfg: HomographyConfig,
-    links: list[LinkResult],
     skipped: list[int],
     kind: str,
     must_reach_stop: bool,
+    level: int = 0,
 ) -> _Walk:
     H: dict[int, np.ndarray] = {start: np.eye(3)}
     nodes = _backbone(start, stop, cfg.stride)
     cur = start
     run = 0  # consecutive broken nodes
+    motion: tuple[int, np.ndarray] | None = None  # (step, H) of the last healthy link: the prediction
     for j, nxt in enumerate(nodes):
-        lk = estimate_from_features(feats[cur], feats[nxt], cfg)
-        lk.pos_a, lk.pos_b, lk.kind = cur, nxt, kind
-        links.append(lk)
+        pred = motion[1] if motion is not None and motion[0] == nxt - cur else None
+        lk = linker.link(cur, nxt, kind, level, pred)
         if lk.ok:
+            assert lk.H is not None
             H[nxt] = compose([H[cur], lk.H])
+            motion = (nxt - cur, lk.H)
             cur, run = nxt, 0
             continue
         where = f"link {cur}->{nxt}: {lk.reason}"
@@ -436,32 +689,97 @@ def _walk(
     return _Walk(H, None, [])
 
 
-def _refine(
-    grays: Sequence[np.ndarray],
-    masks: Sequence[np.ndarray | None],
-    feats: _FeatureCache,
-    i_obs: int,
-    i_inter: int,
-    H_chain: np.ndarray,
-    cfg: HomographyConfig,
-) -> LinkResult:
-    """Match F_inter warped into F_obs by the chain against F_obs; the link's H is the refined
-    H_inter->obs (residual composed with the chain) when ok."""
-    h, w = grays[i_inter].shape
-    warped = cv2.warpPerspective(grays[i_inter], H_chain, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
-    src_mask = masks[i_inter]
-    if src_mask is None:
-        src_mask = np.full((h, w), 255, np.uint8)
+def _refine(linker: _Linker, i_obs: int, i_inter: int, H_chain: np.ndarray, cfg: HomographyConfig) -> LinkResult:
+    """Match F_inter warped into F_obs by the chain against F_obs, at full resolution, with
+    `cfg.refine` (a broken flow refinement is retried with features when cfg.flow_fallback);
+    the link's H is the refined H_inter->obs (residual composed with the chain) when ok."""
+    fr = linker.frames
+    gray_inter, mask_inter = fr.image(i_inter)
+    h, w = gray_inter.shape
+    warped = cv2.warpPerspective(gray_inter, H_chain, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
+    src_mask = mask_inter if mask_inter is not None else np.full((h, w), 255, np.uint8)
     valid = cv2.warpPerspective(src_mask, H_chain, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
     if cfg.refine_border_px > 0:  # drop features on the edge of the warped image / of the masks
         k = 2 * cfg.refine_border_px + 1
         valid = cv2.erode(valid, np.ones((k, k), np.uint8))
-    fw = detect_features(warped, valid, cfg)
-    lk = estimate_from_features(feats[i_obs], fw, cfg)
-    lk.pos_a, lk.pos_b, lk.kind = i_obs, i_inter, "refine"
+    lk = None
+    if cfg.refine == "flow":
+        # seeded by the chain: only its residual is left to find
+        lk = estimate_flow(fr.flow(i_obs), FlowFrame(warped, valid), cfg, np.eye(3))
+        lk.pos_a, lk.pos_b, lk.kind = i_obs, i_inter, "refine"
+        if not lk.ok and cfg.flow_fallback:  # the broken attempt stays on the record
+            log.debug("flow refinement broken (%s); retrying with features", lk.reason)
+            linker.links.append(lk)
+            lk = None
+    if lk is None:
+        lk = estimate_from_features(fr.features(i_obs), detect_features(warped, valid, cfg), cfg)
+        lk.pos_a, lk.pos_b, lk.kind = i_obs, i_inter, "refine"
     if lk.ok and lk.H is not None:
         lk.H = compose([lk.H, H_chain])
     return lk
+
+
+def _track_direct_flow(linker: _Linker, i_inter: int, i_end: int, cfg: HomographyConfig
+                       ) -> tuple[dict[int, np.ndarray], list[int], list[int], str | None]:
+    """Flow links from F_inter to each tracking frame, seeded by the previous frame's H; a
+    broken one is replaced by a link from the last frame reached.
+    -> (position -> H into F_inter, skipped, unreached, reason when policy 'fail' stops it)."""
+    H_rel: dict[int, np.ndarray] = {i_inter: np.eye(3)}
+    last = i_inter
+    failed_runs: list[list[int]] = []
+    for k in range(i_inter + 1, i_end + 1):
+        lk = linker.link(i_inter, k, "direct", 0, H_rel[last])
+        Hk = lk.H if lk.ok else None
+        if Hk is None and last != i_inter:
+            via = linker.link(last, k, "track")
+            if via.ok and via.H is not None:
+                Hk = compose([H_rel[last], via.H])
+        if Hk is not None:
+            H_rel[k], last = Hk, k
+            continue
+        if cfg.policy == "fail":
+            return H_rel, [], [], f"broken link {i_inter}->{k}: {lk.reason} (policy 'fail')"
+        if failed_runs and failed_runs[-1][-1] == k - 1:
+            failed_runs[-1].append(k)
+        else:
+            failed_runs.append([k])
+    skipped = [k for r in failed_runs if len(r) <= cfg.max_skips for k in r]
+    unreached = [k for r in failed_runs if len(r) > cfg.max_skips for k in r]
+    return H_rel, skipped, unreached, None
+
+
+def _track_walk(linker: _Linker, i_inter: int, i_end: int, cfg: HomographyConfig, skipped: list[int]
+                ) -> tuple[dict[int, np.ndarray], list[int], str | None]:
+    """Tracking window by links walking forward from F_inter (+ direct links to F_inter with
+    track_direct). -> (position -> H into F_inter, unreached, reason when the chain fails)."""
+    trk = _walk(i_inter, i_end, linker, cfg, skipped, "track", must_reach_stop=False)
+    if trk.reason is not None:
+        return trk.H, trk.unreached, trk.reason
+    unreached = list(trk.unreached)
+    H_rel = dict(trk.H)  # position -> H into F_inter
+    nodes = [i_inter] + _backbone(i_inter, i_end, cfg.stride)
+    if cfg.stride > 1:  # positions between backbone frames: one link to the frame before them
+        for lo, hi in zip(nodes[:-1], nodes[1:]):
+            for k in range(lo + 1, hi):
+                if lo not in H_rel:
+                    unreached.append(k)
+                    continue
+                lk = linker.link(lo, k, "track")
+                if lk.ok and lk.H is not None:
+                    H_rel[k] = compose([H_rel[lo], lk.H])
+                elif cfg.policy == "fail":
+                    return H_rel, unreached, f"broken link {lo}->{k}: {lk.reason} (policy 'fail')"
+                else:
+                    skipped.append(k)
+    if cfg.track_direct:  # each tracking frame matched to F_inter itself: no drift along the window
+        chained_from_inter = {lk.pos_b for lk in linker.links if lk.kind == "track" and lk.pos_a == i_inter and lk.ok}
+        for k in range(i_inter + 1, i_end + 1):
+            if k in chained_from_inter:
+                continue  # that link already is the direct one
+            lk = linker.link(i_inter, k, "direct", 0, H_rel.get(k))
+            if lk.ok and lk.H is not None:
+                H_rel[k] = lk.H
+    return H_rel, unreached, None
 
 
 def build_chain(
@@ -476,8 +794,7 @@ def build_chain(
 
     grays: (H, W) uint8 frames, masks: one (H, W) uint8 mask or None per frame. Observation-span
     positions off the stride grid are not linked; every tracking position (i_inter, i_end] gets
-    H_inter->obs @ H_k->inter, where H_k->inter chains forward from F_inter (positions off the
-    stride grid are linked to the backbone frame before them).
+    H_inter->obs @ H_k->inter (module docstring: how H_k->inter is found).
     """
     n = len(grays)
     if len(masks) != n:
@@ -485,11 +802,11 @@ def build_chain(
     if not (0 <= i_obs <= i_inter <= i_end < n):
         raise ValueError(f"need 0 <= i_obs <= i_inter <= i_end < {n}, got {i_obs}, {i_inter}, {i_end}")
     check_config(cfg)
-    feats = _FeatureCache(grays, masks, cfg)
     links: list[LinkResult] = []
+    linker = _Linker(_Frames(grays, masks, cfg), cfg, links)
     skipped: list[int] = []
 
-    obs = _walk(i_obs, i_inter, feats, cfg, links, skipped, "chain", must_reach_stop=True)
+    obs = _walk(i_obs, i_inter, linker, cfg, skipped, "chain", must_reach_stop=True, level=cfg.chain_level)
     if obs.reason is not None or i_inter not in obs.H:
         return ChainResult(obs.H, links, skipped, False, False, obs.reason or "F_inter not reached")
     H_to_obs = dict(obs.H)
@@ -497,7 +814,7 @@ def build_chain(
 
     refined = False
     if cfg.refine_direct and i_inter != i_obs:
-        lk = _refine(grays, masks, feats, i_obs, i_inter, H_inter, cfg)
+        lk = _refine(linker, i_obs, i_inter, H_inter, cfg)
         links.append(lk)
         if lk.ok and lk.H is not None:
             H_inter, refined = lk.H, True
@@ -505,38 +822,13 @@ def build_chain(
         else:
             log.debug("direct refinement rejected (%s); keeping the chain", lk.reason)
 
-    trk = _walk(i_inter, i_end, feats, cfg, links, skipped, "track", must_reach_stop=False)
-    if trk.reason is not None:
-        return ChainResult(H_to_obs, links, skipped, refined, False, trk.reason, trk.unreached)
-    unreached = list(trk.unreached)
-    H_rel = dict(trk.H)  # position -> H into F_inter
-    nodes = [i_inter] + _backbone(i_inter, i_end, cfg.stride)
-    if cfg.stride > 1:  # positions between backbone frames: one link to the frame before them
-        for lo, hi in zip(nodes[:-1], nodes[1:]):
-            for k in range(lo + 1, hi):
-                if lo not in H_rel:
-                    unreached.append(k)
-                    continue
-                lk = estimate_from_features(feats[lo], feats[k], cfg)
-                lk.pos_a, lk.pos_b, lk.kind = lo, k, "track"
-                links.append(lk)
-                if lk.ok:
-                    H_rel[k] = compose([H_rel[lo], lk.H])
-                elif cfg.policy == "fail":
-                    reason = f"broken link {lo}->{k}: {lk.reason} (policy 'fail')"
-                    return ChainResult(H_to_obs, links, skipped, refined, False, reason, sorted(unreached))
-                else:
-                    skipped.append(k)
-    if cfg.track_direct:  # each tracking frame matched to F_inter itself: no drift along the window
-        chained_from_inter = {lk.pos_b for lk in links if lk.kind == "track" and lk.pos_a == i_inter and lk.ok}
-        for k in range(i_inter + 1, i_end + 1):
-            if k in chained_from_inter:
-                continue  # that link already is the direct one
-            lk = estimate_from_features(feats[i_inter], feats[k], cfg)
-            lk.pos_a, lk.pos_b, lk.kind = i_inter, k, "direct"
-            links.append(lk)
-            if lk.ok:
-                H_rel[k] = lk.H
+    if cfg.links == "flow" and cfg.track_direct:
+        H_rel, trk_skipped, unreached, reason = _track_direct_flow(linker, i_inter, i_end, cfg)
+        skipped += trk_skipped
+    else:
+        H_rel, unreached, reason = _track_walk(linker, i_inter, i_end, cfg, skipped)
+    if reason is not None:
+        return ChainResult(H_to_obs, links, skipped, refined, False, reason, sorted(set(unreached)))
     for k, Hk in H_rel.items():
         if k != i_inter:
             H_to_obs[k] = compose([H_inter, Hk])
