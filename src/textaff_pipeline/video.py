@@ -183,8 +183,11 @@ class FileVideoReader:
         self._container.seek(max(target, self._start), stream=self._stream, backward=True, any_frame=False)
         self.seeks += 1
 
-    def _decode_from(self, seek_to: int, wanted: set[int], keep: dict[int, np.ndarray]) -> tuple[int | None, int | None]:
-        """Seek for frame `seek_to`, decode forward until every index in `wanted` is kept.
+    def _decode_from(self, seek_to: int, wanted: set[int], keep: dict[int, np.ndarray],
+                     size: tuple[int, int] | None = None) -> tuple[int | None, int | None]:
+        """Seek for frame `seek_to`, decode forward until every index in `wanted` is kept, each
+        resized to `size` as soon as it is decoded (so a clip never holds native-size frames:
+        memory stays flat in clip length at any resolution).
         Returns (index of the first decoded frame, index of the last decoded frame); stops at
         the first frame if that is already past the first wanted one (the caller seeks earlier)."""
         self._seek(seek_to)
@@ -209,7 +212,7 @@ class FileVideoReader:
                         src = frame  # exact, or this frame is the nearer one across a timestamp gap
                     else:
                         src = prev[1]
-                    keep[n] = src.to_ndarray(format="rgb24")
+                    keep[n] = _resize(src.to_ndarray(format="rgb24"), size)
                     k += 1
                 if k == len(todo):
                     break
@@ -227,7 +230,7 @@ class FileVideoReader:
         keep: dict[int, np.ndarray] = {}
         seek_to, step = first, max(1, int(round(2 * self.fps)))
         while True:
-            first_idx, last_idx = self._decode_from(seek_to, wanted, keep)
+            first_idx, last_idx = self._decode_from(seek_to, wanted, keep, size)
             if first_idx is None or first_idx <= first or seek_to <= self.frame_base:
                 break
             keep.clear()  # the demuxer put us after the frame: seek from further back (2 s, 4 s, ...)
