@@ -21,7 +21,6 @@ import pyarrow.parquet as pq
 from ..config import FramesConfig, RunConfig
 from ..io.layout import RunLayout
 from ..types import ClipRef
-from ..video import sample_times
 
 
 def clip_cost(ref: ClipRef, frames: FramesConfig) -> int:
@@ -29,7 +28,9 @@ def clip_cost(ref: ClipRef, frames: FramesConfig) -> int:
     span = ref.t_inter - ref.t_obs
     if span > frames.max_span_seconds or span < 0:
         return 1
-    times, _, _, _ = sample_times(ref.t_obs, ref.t_inter, frames.fps, frames.track_fps, frames.track_seconds)
+    from ..stages.frames import clip_times  # the frames stage's own sampling, its cap included
+
+    times, _, _, _ = clip_times(ref.t_obs, ref.t_inter, frames)
     return len(times)
 
 
