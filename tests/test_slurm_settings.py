@@ -207,11 +207,12 @@ def test_clip_cost_is_the_frames_the_frames_stage_decodes(tmp_path):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_pack_shards_fits_the_cost_cap_and_keeps_order(seed):
     rng = np.random.default_rng(seed)
-    spans = list(rng.uniform(0.2, 12.0, size=60)) + [29.0]  # the last one alone exceeds the cap
+    # the last one alone exceeds the cap (41 capped observation frames + the tracking window)
+    spans = list(rng.uniform(0.2, 12.0, size=60)) + [29.0]
     refs = _refs(spans)
     cfg = load_config(None, {"shard_size": 9})
     costs = [clip_cost(r, cfg.frames) for r in refs]
-    max_cost = 150
+    max_cost = 50
     ids = pack_shards(refs, cfg, max_cost)
     assert ids[0] == 0 and all(b - a in (0, 1) for a, b in zip(ids, ids[1:]))  # in order, no gaps
     per_shard: dict[int, list[int]] = {}
