@@ -122,9 +122,17 @@ def write_debug_policy(layout: RunLayout, policy: DebugPolicy) -> None:
 
 @contextmanager
 def unit_lock(layout: RunLayout, unit: str) -> Iterator[None]:
-    """An exclusive, non-blocking flock; released by the kernel if the process dies."""
-    layout.locks_dir.mkdir(parents=True, exist_ok=True)
-    fd = os.open(layout.lock(unit), os.O_CREAT | os.O_RDWR, 0o644)
+    """The unit's exclusive lock (see exclusive_flock)."""
+    with exclusive_flock(layout.lock(unit), unit):
+        yield
+
+
+@contextmanager
+def exclusive_flock(path: Path, unit: str) -> Iterator[None]:
+    """An exclusive, non-blocking flock on `path` (raises UnitBusy(unit) when held); released by
+    the kernel if the process dies."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -16,7 +16,6 @@ plan_passes). Every executor forwards `pass_name` ("all" | "cpu" | "gpu") to `ru
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import importlib
 import json
 import logging
@@ -37,7 +36,7 @@ from ..io.layout import RunLayout
 # planned in passes.py; MODEL_STAGES, Pass, plan_passes and stage_resources are re-exported for callers of this module
 from ..passes import (ALL, CPU, MODEL_STAGES, Pass, Resources, check_pass_name, pass_done,  # noqa: F401
                       pass_resources, plan_passes, saved_errors_path, saved_state_path, stage_resources)
-from ..runner import UnitBusy, UnitFailed, UnitResult, load_run_config, run_unit
+from ..runner import UnitBusy, UnitFailed, UnitResult, exclusive_flock, load_run_config, run_unit
 from ..state import Unit, pass_marker_path
 
 log = logging.getLogger(__name__)
@@ -108,16 +107,8 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
 def _claim(layout: RunLayout, unit: str) -> Iterator[None]:
     """Exclusive, non-blocking; makes check-done-then-run atomic among run_shard callers.
     Released by the kernel if the process dies."""
-    layout.locks_dir.mkdir(parents=True, exist_ok=True)
-    fd = os.open(layout.locks_dir / f"{unit}.claim", os.O_CREAT | os.O_RDWR, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as e:
-            raise UnitBusy(unit) from e
+    with exclusive_flock(layout.locks_dir / f"{unit}.claim", unit):
         yield
-    finally:
-        os.close(fd)
 
 
 # ---- progress of running units, in the run folder -----------------------------------------------
