@@ -18,10 +18,8 @@ boxes of detections/<video>.jsonl (the rendered layer masks):
 
 --label-quality also runs benchmarks/label_quality.py's scoring (corner error, heatmap centroid
 error, curve ADE, yield) with the ground-truth detections ("gt-detections", detect.backend=file)
-and with the offline detector ("offline-det", detect.backend=offline) on the same clips. Where
-the detect stage does not run detector backends yet (it answers `bad_backend`), the offline
-variant runs through `OfflineDetectStage` below, which does what /tmp/detect_stage.patch makes
-the stage do.
+and with the offline detector ("offline-det", detect.backend=offline) on the same clips,
+through label_quality.run_variant (the pipeline's own stages).
 """
 
 from __future__ import annotations
@@ -43,13 +41,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from textaff_pipeline.backends.offline_detector import OfflineDetector  # noqa: E402
-from textaff_pipeline.backends.registry import create_from_config  # noqa: E402
-from textaff_pipeline.config import FramesConfig, load_config  # noqa: E402
-from textaff_pipeline.stages.detect import DetectStage  # noqa: E402
+from textaff_pipeline.config import FramesConfig  # noqa: E402
 from textaff_pipeline.synth import read_ground_truth, write_layout  # noqa: E402
-from textaff_pipeline.types import Box, ClipError, ClipState  # noqa: E402
+from textaff_pipeline.types import Box  # noqa: E402
 from textaff_pipeline.video import open_video, sample_times  # noqa: E402
-from textaff_pipeline.vision.handobj import box_iou, held_tool, interacting_pair  # noqa: E402
+from textaff_pipeline.vision.handobj import box_iou, interacting_pair  # noqa: E402
 
 
 @dataclass
@@ -144,62 +140,13 @@ def report(results: list[ClipResult]) -> list[str]:
 # Label quality with the offline detector
 
 
-class OfflineDetectStage(DetectStage):
-    """The detect stage with detect.backend "offline" (what /tmp/detect_stage.patch adds to
-    stages/detect.py): the offline detector on the clip's frames, then the stage's own pairing.
-    Any other backend runs as the stage does."""
-
-    def process(self, state: ClipState) -> ClipState:
-        if self.cfg.backend != "offline":
-            return super().process(state)
-        if not hasattr(self, "_offline"):
-            self._offline = create_from_config("detector", self.cfg, name="offline")
-        state.detections = self._offline.detect(state.frames, state.frame_indices)
-        pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
-                                self.cfg.object_threshold, require_touch=state.interaction != "tool")
-        if pair is None or pair.obj is None:
-            raise ClipError("no_contact", f"no hand in contact with a detected object in F_inter "
-                            f"(frame {state.frame_indices[state.i_inter]}, detections: offline)")
-        state.hand_box, state.object_box = pair.hand.box, pair.obj.box
-        if state.interaction == "tool":
-            tool = held_tool(state.detections[state.i_inter], pair, self.cfg.object_threshold)
-            state.tool_box = None if tool is None else tool.box
-        state.quality["detect_source"] = "offline"
-        state.quality["hand_side"] = pair.hand.side
-        return state
-
-
 def run_label_quality(root: Path, out: Path, gts: dict[str, dict]) -> list[str]:
     import label_quality as lq
-    from textaff_pipeline.runner import clip_seed
-    from textaff_pipeline.sources.base import build_source
-    from textaff_pipeline.stages import build_stages
-    from textaff_pipeline.stages.base import StageContext
-
-    def run(name: str, overrides: dict, stand_in: bool) -> list:
-        cfg = load_config(None, overrides)
-        stages = build_stages(cfg)
-        if stand_in:
-            stages = [OfflineDetectStage() if isinstance(s, DetectStage) else s for s in stages]
-        ctx = StageContext(config=cfg, run_dir=None, logger=logging.getLogger("offline_detector"))
-        src = build_source("local", root, {})
-        src.validate()
-        refs = [r for r in src.clips() if r.clip_id in gts]
-        for st in stages:
-            st.setup(ctx)
-        for st in stages:
-            st.prepare(refs)
-        return [lq.score_clip(stages, r, gts[r.clip_id], clip_seed(cfg.seed, r.clip_id)) for r in refs]
 
     rows = []
     variants = (("gt-detections", {"detect.backend": "file"}), ("offline-det", {"detect.backend": "offline"}))
     for name, ov in variants:
-        scores = run(name, ov, stand_in=False)
-        if name == "offline-det" and all(s.stage == "detect" and (s.error or "").startswith("bad_backend")
-                                          for s in scores):
-            print("(stages/detect.py does not run detector backends yet: offline-det runs through "
-                  "OfflineDetectStage)")
-            scores = run(name, ov, stand_in=True)
+        scores = lq.run_variant(name, ov, root, gts)
         rows.append(lq.summarize(name, scores))
         (out / f"label_quality-{name}.json").write_text(json.dumps([s.__dict__ for s in scores], indent=1))
     lines = ["| detections | corner median px | corner p90 px | centroid median px | curve ADE median px "
