@@ -3,7 +3,9 @@
 systems (issue 11).
 
 Steps (each skipped when its output is already there, so a rerun reuses the work):
-1. `textaff synth WORK/synth --clips N --seed S` (456x256 clips with exact ground truth);
+1. `textaff synth WORK/synth --clips N --seed S --directions D` (456x256 clips with exact ground
+   truth; D = verb: each motion's direction and rotation sense follow the verb, so the text
+   carries them; D = uniform: they are random, and nothing in image or text tells them);
 2. `textaff build` with ORB features and `--workers` processes -> WORK/run;
 3. `train` the tiny random CLIPSeg (image_size x image_size input) on the train split of the
    run's pseudo-labels -> WORK/ckpt (metrics.jsonl per epoch);
@@ -94,6 +96,8 @@ def main() -> None:
     ap.add_argument("--run", type=Path, help="an existing run of that root (default WORK/run)")
     ap.add_argument("--clips", type=int, default=240)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--directions", default="verb", choices=("verb", "uniform"),
+                    help="how `textaff synth` draws motion directions (verb: they follow the verb)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=80)
     ap.add_argument("--batch-size", type=int, default=16)
@@ -119,7 +123,8 @@ def main() -> None:
 
     if not (synth / "ground_truth.jsonl").is_file():
         t0 = time.perf_counter()
-        _cli("synth", str(synth), "--clips", str(args.clips), "--seed", str(args.seed), "--layout", "local")
+        _cli("synth", str(synth), "--clips", str(args.clips), "--seed", str(args.seed), "--layout", "local",
+             "--directions", args.directions)
         figures["synth_s"] = round(time.perf_counter() - t0, 1)
     if not (run / "done").is_dir() or not any((run / "done").glob("*.json")):
         t0 = time.perf_counter()

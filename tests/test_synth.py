@@ -530,3 +530,30 @@ def test_write_layout_refuses_non_empty_folder(tmp_path):
         write_layout(tmp_path, n_clips=1, seed=0, layout="local", **SMALL)
     with pytest.raises(ValueError):
         write_layout(tmp_path / "new", n_clips=1, seed=0, layout="nope", **SMALL)
+
+
+def test_verb_directions_follow_the_action_and_change_nothing_else():
+    from textaff_pipeline.synth.sample import HEADING_SPREAD
+
+    senses_uniform, spreads = set(), []
+    for i in range(12):
+        kind = ("rotation", "translation", "mixed")[i % 3]
+        u = random_spec(np.random.default_rng([21, i]), motion=kind)
+        v = random_spec(np.random.default_rng([21, i]), motion=kind, directions="verb")
+        assert v.action == u.action and v.obj == u.obj and v.camera == u.camera and v.hand == u.hand
+        a, m = v.action, v.motion
+        if m.theta != 0.0:
+            assert np.sign(m.theta) == a.turn, (a.narration, m.theta)
+        senses_uniform.add(float(np.sign(u.motion.theta)))
+        if kind != "rotation":  # the translation's own direction, off the verb's heading by <= the spread
+            off = float(np.angle(np.exp(1j * (m.phi - a.heading))))
+            assert abs(off) <= HEADING_SPREAD + 1e-9, (a.narration, m.phi, a.heading)
+            spreads.append(abs(off))
+            # the straight part of the ground-truth curve points the same way (f(1) - f(0) without rotation)
+            end = curve_points(CurveParams(0.0, 0.0, 0.0, 0.0, 0.0, m.b, m.phi), np.array([0.0, 1.0]))
+            d = end[1] - end[0]
+            assert np.dot(d, [np.cos(a.heading), np.sin(a.heading)]) > np.cos(HEADING_SPREAD) * np.hypot(*d) - 1e-9
+    assert senses_uniform >= {1.0, -1.0}  # uniform: both senses occur
+    assert max(spreads) > 0.0  # the heading is jittered, not copied
+    with pytest.raises(ValueError, match="directions"):
+        random_spec(np.random.default_rng(0), directions="sideways")

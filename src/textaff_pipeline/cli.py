@@ -223,7 +223,12 @@ def synth(out: Path = typer.Argument(..., help="Output folder (must be new or em
           motion: Optional[str] = typer.Option(None, "--motion", help="rotation | translation | mixed"),
           interaction: Optional[str] = typer.Option(None, "--interaction", help="hand | tool"),
           codec: str = typer.Option("libx264", "--codec", help="libx264 | mpeg4"),
-          crf: int = typer.Option(23, "--crf")) -> None:
+          crf: int = typer.Option(23, "--crf"),
+          directions: str = typer.Option("uniform", "--directions",
+                                         help="uniform: each motion's direction and rotation sense at random | "
+                                              "verb: they follow the verb (push away, pull towards the wearer, "
+                                              "open counter-clockwise ...), so a model can learn them from the text."
+                                         )) -> None:
     """Write synthetic egocentric clips with exact ground truth (ground_truth.jsonl)."""
     from .synth import write_layout
 
@@ -232,7 +237,7 @@ def synth(out: Path = typer.Argument(..., help="Output folder (must be new or em
     try:
         root = write_layout(out, n_clips=clips, seed=seed, layout=layout, width=width, height=height, fps=fps,
                             clips_per_video=clips_per_video, textureless=textureless, motion=motion,
-                            interaction=interaction, codec=codec, crf=crf)
+                            interaction=interaction, codec=codec, crf=crf, directions=directions)
     except (ValueError, FileExistsError) as e:
         _fail(str(e))
     typer.echo(f"wrote {clips} synthetic clips ({layout} layout) to {root}")

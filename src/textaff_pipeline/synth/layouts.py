@@ -130,14 +130,14 @@ def _group_sizes(rng: np.random.Generator, n: int, per_video: int | None) -> lis
 
 def plan_clips(n_clips: int, seed: int, width: int, height: int, fps: float, *,
                clips_per_video: int | None = None, textureless: int = 0, motion: str | None = None,
-               interaction: str | None = None, single_clip_videos: Iterable[int] = ()
-               ) -> list[list[ClipPlan]]:
+               interaction: str | None = None, single_clip_videos: Iterable[int] = (),
+               directions: str = "uniform") -> list[list[ClipPlan]]:
     """Draw the clips and group them into videos (lists of ClipPlan, one list per video).
 
     Motion kinds cycle rotation / translation / mixed over the clips and every clip whose
     index is 1 or 3 mod 5 is a tool clip, unless `motion` / `interaction` fix them. The last
     `textureless` clips get a textureless wall and a video of their own. Videos listed in
-    `single_clip_videos` (by position) hold one clip."""
+    `single_clip_videos` (by position) hold one clip. `directions`: sample.random_spec's."""
     if n_clips < 1:
         raise ValueError("n_clips must be >= 1")
     if not 0 <= textureless <= n_clips:
@@ -162,7 +162,7 @@ def plan_clips(n_clips: int, seed: int, width: int, height: int, fps: float, *,
             kind = motion or MOTION_KINDS[i % len(MOTION_KINDS)]
             inter = interaction or ("tool" if i % 5 in (1, 3) else "hand")
             spec = random_spec(np.random.default_rng([seed, i]), width, height, fps, motion=kind,
-                               interaction=inter, scene=scene)
+                               interaction=inter, scene=scene, directions=directions)
             plans.append(ClipPlan(i, spec))
             i += 1
         groups.append(plans)
@@ -449,15 +449,17 @@ register_layout("ego4d", lambda g, rng, seed: _ego4d_ids(g, rng))(_write_ego4d)
 def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "local", width: int = 456,
                  height: int = 256, fps: float = 30.0, *, clips_per_video: int | None = None,
                  textureless: int = 0, motion: str | None = None, interaction: str | None = None,
-                 codec: str = "libx264", crf: int = 23, bitrate: int = 1_000_000, jpeg_quality: int = 80
-                 ) -> Path:
+                 codec: str = "libx264", crf: int = 23, bitrate: int = 1_000_000, jpeg_quality: int = 80,
+                 directions: str = "uniform") -> Path:
     """Render `n_clips` synthetic clips into `out_dir` in `layout` (local | epic | ego4d) and
     write ground_truth.jsonl there. Same seed, same annotation and ground-truth bytes.
 
     clips_per_video: clips per video (default: 2-3 at random); textureless: how many of the
     clips (the last ones, in one video of their own) show a textureless wall; motion /
     interaction: fix the motion kind / "hand" | "tool" for every clip; codec: "libx264"
-    (quality `crf`) or "mpeg4" (`bitrate` bit/s). `out_dir` must be empty or absent."""
+    (quality `crf`) or "mpeg4" (`bitrate` bit/s); directions: "uniform" (each motion's direction
+    and rotation sense at random) or "verb" (they follow the verb: sample.random_spec). `out_dir`
+    must be empty or absent."""
     if layout not in _LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; known: {', '.join(layouts())}")
     root = Path(out_dir)
@@ -467,7 +469,8 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
     lay = _LAYOUTS[layout]
     groups = plan_clips(n_clips, seed, width, height, fps, clips_per_video=clips_per_video,
                         textureless=textureless, motion=motion, interaction=interaction,
-                        single_clip_videos=lay.single_clip_videos)  # e.g. a short EPIC frame folder
+                        single_clip_videos=lay.single_clip_videos,  # e.g. a short EPIC frame folder
+                        directions=directions)
     rng = np.random.default_rng([seed, 0x1D5])
     plans = lay.assign_ids(groups, rng, seed)
     opts = LayoutOptions(seed, width, height, float(fps), codec, crf, bitrate, jpeg_quality)
@@ -477,6 +480,7 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
     _write_jsonl(root / GT_FILE, sorted(gts, key=lambda g: g["clip_id"]))
     info = {"generator": "textaff_pipeline.synth", "synthetic": True, "seed": seed, "layout": layout,
             "n_clips": n_clips, "width": width, "height": height, "fps": float(fps), "codec": codec,
+            "directions": directions,
             "videos": [p.video_id for p in plans]}
     (root / "synth_info.json").write_text(json.dumps(info, indent=1) + "\n", encoding="utf-8")
     log.info("wrote %d synthetic clips in %d videos (%s layout) to %s", n_clips, len(plans), layout, root)

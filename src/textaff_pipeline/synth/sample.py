@@ -11,7 +11,7 @@ import numpy as np
 
 from .geometry import apply_h
 from .render import ClipRenderer, scene_margin
-from .spec import (ACTIONS, MOTION_KINDS, ActionSpec, CameraPath, Channel, ClipSpec, HandSpec, MotionSpec,
+from .spec import (ACTIONS, DIRECTIONS, MOTION_KINDS, ActionSpec, CameraPath, Channel, ClipSpec, HandSpec, MotionSpec,
                    ObjectSpec, ToolSpec, Wave)
 from .textures import OBJECT_TEXTURES, SCENE_TEXTURES, TEXTURELESS
 
@@ -23,6 +23,7 @@ SKIN_TONES = ((233, 188, 160), (222, 170, 135), (205, 150, 115), (186, 128, 95),
 SLEEVES = ((40, 50, 90), (88, 90, 96), (45, 75, 55), (100, 36, 46), (32, 32, 36), (60, 86, 130))
 MIN_CONTACT_PX = 30  # at 456x256; scaled with the image area
 REF_SIZE = (456, 256)
+HEADING_SPREAD = 0.35  # directions="verb": the translation direction is the verb's heading +- this (rad)
 
 
 class SpecError(RuntimeError):
@@ -83,11 +84,17 @@ def _pick_action(rng: np.random.Generator, motion: str | None, interaction: str 
 
 
 def _motion(rng: np.random.Generator, kind: str, k: float, x0: np.ndarray, center: np.ndarray,
-            shrink: float) -> MotionSpec:
+            shrink: float, act: ActionSpec | None = None) -> MotionSpec:
     """The paper's parameters for one motion kind. Rotations turn about (roughly) the object's
     centre, as knobs and lids do; translations barely rotate. Canonical: a >= 0, b >= 0, psi and
-    phi in (-pi, pi], and a = psi = 0 when theta = 0."""
-    sign = 1.0 if rng.random() < 0.5 else -1.0
+    phi in (-pi, pi], and a = psi = 0 when theta = 0.
+
+    Without `act` the rotation sense is a coin flip and the translation direction phi is uniform:
+    nothing in the image or the text tells them. With `act` (directions="verb") they follow the
+    verb: sense = act.turn, phi = act.heading +- HEADING_SPREAD. Both ways draw the same numbers
+    from `rng`, so one seed gives the same clips but for those two draws."""
+    coin = 1.0 if rng.random() < 0.5 else -1.0
+    sign = float(np.sign(act.turn)) if act is not None and act.turn else coin
     lever = x0 - center
     psi_c = float(np.arctan2(lever[1], lever[0]))
     r_c = float(np.hypot(*lever))
@@ -110,7 +117,11 @@ def _motion(rng: np.random.Generator, kind: str, k: float, x0: np.ndarray, cente
         b = _u(rng, 20.0, 60.0) * k * shrink
     else:
         raise ValueError(f"unknown motion kind {kind!r}; known: {', '.join(MOTION_KINDS)}")
-    phi = _u(rng, -np.pi, np.pi)
+    if act is None:
+        phi = _u(rng, -np.pi, np.pi)
+    else:
+        phi = act.heading + HEADING_SPREAD * _u(rng, -1.0, 1.0)
+        phi = float(np.arctan2(np.sin(phi), np.cos(phi)))
     psi = float(np.arctan2(np.sin(psi), np.cos(psi)))  # wrapped to (-pi, pi]
     return MotionSpec(kind, float(theta), float(a), psi, float(b), phi)
 
@@ -118,10 +129,14 @@ def _motion(rng: np.random.Generator, kind: str, k: float, x0: np.ndarray, cente
 def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, fps: float = 30.0, *,
                 motion: str | None = None, interaction: str | None = None, scene: str | None = None,
                 action: ActionSpec | None = None, span_s: tuple[float, float] = (1.0, 3.0),
-                max_tries: int = 60) -> ClipSpec:
+                directions: str = "uniform", max_tries: int = 60) -> ClipSpec:
     """Draw a feasible ClipSpec. `motion`: rotation | translation | mixed (default: the verb's);
     `interaction`: hand | tool (default: 35 % tool); `scene`: a texture name or "textureless";
-    `span_s`: range of t_inter - t_obs in seconds. Raises SpecError if nothing fits."""
+    `span_s`: range of t_inter - t_obs in seconds; `directions`: uniform (the motion's direction
+    and rotation sense at random) | verb (they follow the action's heading and turn, as "pull"
+    comes towards the wearer). Raises SpecError if nothing fits."""
+    if directions not in DIRECTIONS:
+        raise ValueError(f"unknown directions {directions!r}; known: {', '.join(DIRECTIONS)}")
     if motion is not None and motion not in MOTION_KINDS:
         raise ValueError(f"unknown motion kind {motion!r}; known: {', '.join(MOTION_KINDS)}")
     if interaction not in (None, "hand", "tool"):
@@ -188,7 +203,8 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
             log.debug("attempt %d: no approach keeps the hand out of the first frames", attempt)
             continue
         r = r.retarget(with_approach)
-        mot = _fit_motion(r, rng, kind, k, x0, np.asarray(obj.center), max_tries)
+        mot = _fit_motion(r, rng, kind, k, x0, np.asarray(obj.center), max_tries,
+                          act if directions == "verb" else None)
         if mot is None:
             log.debug("attempt %d: no %s motion keeps the object in view", attempt, kind)
             continue
@@ -217,13 +233,13 @@ def _with_approach(r: ClipRenderer, spec: ClipSpec, rng: np.random.Generator, k:
 
 
 def _fit_motion(r: ClipRenderer, rng: np.random.Generator, kind: str, k: float, x0: np.ndarray,
-                center: np.ndarray, max_tries: int) -> MotionSpec | None:
+                center: np.ndarray, max_tries: int, act: ActionSpec | None = None) -> MotionSpec | None:
     """Draw motion parameters until the object stays in view for the rest of the shot; shrink
     the motion gradually when the draws keep failing."""
     spec = r.spec
     shrink = 1.0
     for i in range(max_tries):
-        mot = _motion(rng, kind, k, x0, center, shrink)
+        mot = _motion(rng, kind, k, x0, center, shrink, act)
         rr = r.retarget(replace(spec, motion=mot))
         if all(_in_view(rr.object_outline(j), spec.width, spec.height, 6 * k)
                for j in range(spec.frame_inter + 1, spec.n_frames)):

@@ -131,6 +131,11 @@ class ActionSpec:
     interaction: str  # "hand" | "tool"
     tool: str | None
     motion_hint: str  # the motion kind that fits the verb
+    # The motion the verb implies, used when a clip is drawn with directions="verb" (sample.py):
+    # heading = direction of the translation on screen (radians, 0 = right, pi/2 = down = towards
+    # the camera wearer, -pi/2 = up = away), turn = sense of the rotation (+1 clockwise on screen).
+    heading: float = 0.0
+    turn: int = 1
 
 
 @dataclass(frozen=True)
@@ -177,38 +182,48 @@ class ClipSpec:
 
 
 def _a(narr: str, verb: str, vc: int, noun: str, nc: int, nouns: tuple[str, ...],
-       ncs: tuple[int, ...], ego: str, sverb: str, motion: str, tool: str | None = None) -> ActionSpec:
+       ncs: tuple[int, ...], ego: str, sverb: str, motion: str, tool: str | None = None, *,
+       heading: float = 0.0, turn: int = 1) -> ActionSpec:
     return ActionSpec(narr, verb, vc, noun, nc, nouns, ncs, ego, sverb,
-                      "tool" if tool else "hand", tool, motion)
+                      "tool" if tool else "hand", tool, motion, heading, turn)
+
+
+_RIGHT, _DOWN, _LEFT, _UP = 0.0, float(np.pi / 2), float(np.pi), float(-np.pi / 2)
 
 
 # Class ids are EPIC-KITCHENS-100's (EPIC_100_verb_classes.csv / EPIC_100_noun_classes_v2.csv).
 ACTIONS: tuple[ActionSpec, ...] = (
-    _a("turn knob", "turn", 23, "knob", 190, ("knob",), (190,), "#C C turns the knob", "turn", "rotation"),
-    _a("open jar", "open", 3, "jar", 40, ("jar",), (40,), "#C C opens the jar", "open", "rotation"),
-    _a("rotate lid", "rotate", 23, "lid", 6, ("lid",), (6,), "#C C rotates the lid", "turn", "rotation"),
+    _a("turn knob", "turn", 23, "knob", 190, ("knob",), (190,), "#C C turns the knob", "turn", "rotation",
+       turn=1),
+    _a("open jar", "open", 3, "jar", 40, ("jar",), (40,), "#C C opens the jar", "open", "rotation", turn=-1),
+    _a("rotate lid", "rotate", 23, "lid", 6, ("lid",), (6,), "#C C rotates the lid", "turn", "rotation",
+       turn=1),
     _a("push plate", "push", 21, "plate", 2, ("plate",), (2,), "#C C pushes the plate", "push",
-       "translation"),
+       "translation", heading=_UP),
     _a("slide chopping board", "slide", 61, "board:chopping", 18, ("board:chopping",), (18,),
-       "#C C slides the chopping board", "slide", "translation"),
-    _a("move bowl", "move", 11, "bowl", 7, ("bowl",), (7,), "#C C moves the bowl", "move", "translation"),
+       "#C C slides the chopping board", "slide", "translation", heading=_RIGHT),
+    _a("move bowl", "move", 11, "bowl", 7, ("bowl",), (7,), "#C C moves the bowl", "move", "translation",
+       heading=_LEFT),
     _a("pull drawer", "pull", 31, "drawer", 8, ("drawer",), (8,), "#C C pulls the drawer", "pull",
-       "translation"),
+       "translation", heading=_DOWN),
     _a("move pan with pasta", "move-with", 11, "pan", 5, ("pan", "pasta"), (5, 45),
-       "#C C moves the pan with pasta", "move", "mixed"),
-    _a("turn box", "turn", 23, "box", 23, ("box",), (23,), "#C C turns the box", "turn", "mixed"),
-    _a("lift cup", "lift", 33, "cup", 13, ("cup",), (13,), "#C C lifts the cup", "lift", "mixed"),
+       "#C C moves the pan with pasta", "move", "mixed", heading=_LEFT, turn=-1),
+    _a("turn box", "turn", 23, "box", 23, ("box",), (23,), "#C C turns the box", "turn", "mixed",
+       heading=_RIGHT, turn=1),
+    _a("lift cup", "lift", 33, "cup", 13, ("cup",), (13,), "#C C lifts the cup", "lift", "mixed",
+       heading=_UP, turn=-1),
     _a("stir pot with spoon", "stir-with", 10, "pot", 29, ("pot", "spoon"), (29, 1),
-       "#C C stirs the pot with a spoon", "stir", "rotation", tool="spoon"),
+       "#C C stirs the pot with a spoon", "stir", "rotation", tool="spoon", turn=1),
     _a("mix sauce with spoon", "mix-with", 10, "sauce", 47, ("sauce", "spoon"), (47, 1),
-       "#C C mixes the sauce with a spoon", "mix", "rotation", tool="spoon"),
+       "#C C mixes the sauce with a spoon", "mix", "rotation", tool="spoon", turn=-1),
     _a("cut onion using knife", "cut", 7, "onion", 16, ("onion", "knife"), (16, 4),
-       "#C C cuts the onion with a knife", "cut", "translation", tool="knife"),
+       "#C C cuts the onion with a knife", "cut", "translation", tool="knife", heading=_DOWN),
     _a("scrape pan using spatula", "scrape", 25, "pan", 5, ("pan", "spatula"), (5, 20),
-       "#C C scrapes the pan with a spatula", "scrape", "translation", tool="spatula"),
+       "#C C scrapes the pan with a spatula", "scrape", "translation", tool="spatula", heading=float(-3 * np.pi / 4)),
     _a("spread butter with knife", "spread-with", 27, "butter", 78, ("butter", "knife"), (78, 4),
-       "#C C spreads the butter with a knife", "spread", "mixed", tool="knife"),
+       "#C C spreads the butter with a knife", "spread", "mixed", tool="knife", heading=_RIGHT, turn=1),
 )
 
 MOTION_KINDS = ("rotation", "translation", "mixed")
+DIRECTIONS = ("uniform", "verb")  # how a clip's motion direction is drawn (sample.random_spec)
 TOOLS = ("knife", "spoon", "spatula")
