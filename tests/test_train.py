@@ -248,6 +248,74 @@ def test_cli_train_predict_eval(run4, gold, tmp_path):
     assert res.exit_code == 2 and "unknown model" in res.output
 
 
+def _source_copy(run: Path, folder: Path) -> Path:
+    """A local-layout root with the run's clips (videos linked from the sample) and one more
+    clip whose video is missing."""
+    import csv
+
+    ids = set(read_tuples(run, columns=["clip_id"]).column("clip_id").to_pylist())
+    (folder / "videos").mkdir(parents=True)
+    with open(SAMPLE / "annotations.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["clip_id"] in ids]
+    for v in {r["video_id"] for r in rows}:
+        (folder / "videos" / f"{v}.mp4").symlink_to(SAMPLE / "videos" / f"{v}.mp4")
+    ghost = dict(rows[0], clip_id="ghost_c0", video_id="ghost")
+    with open(folder / "annotations.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows + [ghost])
+    return folder
+
+
+def test_predict_from_a_source_matches_predict_from_its_run(trained, run4, gold, tmp_path):
+    from textaff_pipeline.cli import app
+
+    root = _source_copy(run4, tmp_path / "src")
+    cli = CliRunner()
+    out = tmp_path / "src-preds.parquet"
+    res = cli.invoke(app, ["predict", "--ckpt", str(trained.ckpt_dir), "--source", "local", "--root", str(root),
+                           "--out", str(out), "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    assert "wrote 4 predictions (source local)" in res.output and "1 clip(s) left out" in res.output
+    errors = [json.loads(x) for x in (tmp_path / "src-preds.errors.jsonl").read_text().splitlines()]
+    assert [(e["clip_id"], e["error_type"]) for e in errors] == [("ghost_c0", "video_missing")]
+
+    by_run = {r["clip_id"]: r for r in pq.read_table(predict_run(trained.ckpt_dir, run4, tmp_path / "run-preds.parquet",
+                                                                 split="all", device="cpu").path).to_pylist()}
+    tuples = {r["clip_id"]: r for r in read_tuples(run4).to_pylist()}
+    got = pq.read_table(out)
+    assert got.schema.equals(TUPLE_SCHEMA, check_metadata=False)
+    rows = got.to_pylist()
+    assert sorted(r["clip_id"] for r in rows) == sorted(by_run)
+    for r in rows:
+        t = tuples[r["clip_id"]]
+        # the same F_obs as the build decoded (same frame, same size), hence the same prediction
+        assert (r["width"], r["height"], r["frame_obs"], r["frame_inter"]) == (t["width"], t["height"],
+                                                                             t["frame_obs"], t["frame_inter"])
+        np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(r["image"], np.uint8), cv2.IMREAD_COLOR),
+                                      cv2.imdecode(np.frombuffer(t["image"], np.uint8), cv2.IMREAD_COLOR))
+        assert (r["interaction"], r["tool"]) == (t["interaction"], t["tool"])  # the offline classifier's
+        np.testing.assert_allclose([r[c] for c in PARAMS], [by_run[r["clip_id"]][c] for c in PARAMS], atol=1e-4)
+    report = evaluate_files([out], gold, names=["tiny-from-source"])
+    assert {x.name: x for x in report.systems}["tiny-from-source"].matched == 4
+
+    # a rerun that loses nothing removes the stale error list
+    (root / "annotations.csv").write_text("".join((root / "annotations.csv").read_text().splitlines(True)[:-1]))
+    res = cli.invoke(app, ["predict", "--ckpt", str(trained.ckpt_dir), "--source", "local", "--root", str(root),
+                           "--out", str(out), "--device", "cpu", "--no-classify", "--frame-size", "228x128"])
+    assert res.exit_code == 0, res.output
+    assert not (tmp_path / "src-preds.errors.jsonl").exists()
+    t2 = pq.read_table(out)
+    assert set(t2.column("width").to_pylist()) == {228} and t2.column("interaction").null_count == 4
+    for bad, why in ((["--run", str(run4)], "exactly one input"), ([], "needs --root"),
+                     (["--root", str(root), "--frame-size", "big"], "WxH")):
+        args = ["predict", "--ckpt", str(trained.ckpt_dir), "--source", "local", *bad]
+        if bad == []:
+            args = ["predict", "--ckpt", str(trained.ckpt_dir), "--source", "local"]
+        res = cli.invoke(app, args)
+        assert res.exit_code == 2 and why in res.output, (bad, res.output)
+
+
 # ----------------------------------------------------------------------------- a local pretrained folder
 
 

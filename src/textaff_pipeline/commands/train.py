@@ -76,10 +76,27 @@ def register(app: typer.Typer) -> None:
     @app.command("predict")
     def predict_(
         ckpt: Path = typer.Option(..., "--ckpt", "-c", help="Checkpoint folder of `textaff train`."),
-        run: Path = typer.Option(..., "--run", "-r", help="Run folder whose tuples (F_obs + narration) are the input."),
+        run: Optional[Path] = typer.Option(None, "--run", "-r", help="Input: a run folder's tuples (F_obs + "
+                                           "narration)."),
+        source: Optional[str] = typer.Option(None, "--source", "-s", help="Input instead of --run: a source as "
+                                             "`textaff build` reads it (local | epic | ego4d) at --root; F_obs is "
+                                             "decoded at t_obs."),
+        root: Optional[Path] = typer.Option(None, "--root", help="Dataset root of --source."),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="Parquet file to write "
-                                           "(default: CKPT/predictions-<split>.parquet)."),
-        split: str = typer.Option("val", "--split", help="all | train | val (the checkpoint's own split)."),
+                                           "(default: CKPT/predictions-<split>.parquet, or -source.parquet)."),
+        split: str = typer.Option("val", "--split", help="--run: all | train | val (the checkpoint's own split)."),
+        source_split: Optional[str] = typer.Option(None, "--source-split", help="--source epic: train | validation "
+                                                   "| all (build's --split)."),
+        times: Optional[str] = typer.Option(None, "--times", help="--source ego4d: start-end | critical."),
+        limit: Optional[int] = typer.Option(None, "--limit", help="--source: only the first N clips."),
+        frame_size: Optional[str] = typer.Option(None, "--frame-size", help="--source: WxH of the written F_obs "
+                                                 "(default: the size of the checkpoint's training tuples)."),
+        classify: bool = typer.Option(True, "--classify/--no-classify", help="--source: fill interaction / tool "
+                                      "with the classify backend (--set classify.*; offline by default)."),
+        config: Optional[Path] = typer.Option(None, "--config", help="--source: YAML preset for the classify "
+                                              "settings."),
+        set_: list[str] = typer.Option([], "--set", help="--source: config override key=value, e.g. "
+                                       "classify.backend=openai."),
         batch_size: int = typer.Option(16, "--batch-size", "-b"),
         device: str = typer.Option("auto", "--device"),
         images: bool = typer.Option(True, "--images/--no-images", help="Copy the F_obs images into the output."),
@@ -89,17 +106,62 @@ def register(app: typer.Typer) -> None:
         threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
-        """Write a checkpoint's predictions for a run's tuples (tuple schema v1) for `textaff eval`."""
+        """Write a checkpoint's predictions (tuple schema v1) for a run's tuples or a source's clips,
+        for `textaff eval`. Clips left out are listed in <out stem>.errors.jsonl."""
         setup_logging(verbose)
         _threads(threads)
         from ..train.models import ModelUnavailableError
-        from ..train.predict import predict_run
 
-        target = out if out is not None else ckpt.expanduser().resolve() / f"predictions-{split}.parquet"
+        if (run is None) == (source is None):
+            _fail("give exactly one input: --run RUN or --source NAME --root ROOT")
+        kind = split if run is not None else "source"
+        target = out if out is not None else ckpt.expanduser().resolve() / f"predictions-{kind}.parquet"
         try:
-            res = predict_run(ckpt, run, target, split=split, batch_size=batch_size, device=device, images=images,
-                              n_curve_points=curve_points, decode_mode=decode)
+            if run is not None:
+                from ..train.predict import predict_run
+
+                res = predict_run(ckpt, run, target, split=split, batch_size=batch_size, device=device,
+                                  images=images, n_curve_points=curve_points, decode_mode=decode)
+            else:
+                res = _predict_source(ckpt, source, root, target, source_split, times, limit, frame_size, classify,
+                                      config, set_, batch_size=batch_size, device=device, images=images,
+                                      n_curve_points=curve_points, decode_mode=decode)
         except (ModelUnavailableError, FileNotFoundError, KeyError, ValueError) as e:
-            _fail(str(e))
-        typer.echo(f"wrote {res.rows} predictions ({split} split) to {res.path}"
-                   + (f"; {len(res.skipped)} row(s) left out" if res.skipped else ""))
+            _fail(str(e).strip("'\""))
+        what = f"{split} split" if run is not None else f"source {source}"
+        typer.echo(f"wrote {res.rows} predictions ({what}) to {res.path}"
+                   + (f"; {len(res.skipped)} clip(s) left out, listed in {res.errors_path}" if res.skipped else ""))
+
+
+def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path, source_split: Optional[str],
+                    times: Optional[str], limit: Optional[int], frame_size: Optional[str], classify: bool,
+                    config: Optional[Path], sets: list[str], **kw: object) -> object:
+    from ..config import ConfigError, load_config
+    from ..sources.base import SourceError, build_source
+    from ..train.predict import predict_source
+
+    if root is None:
+        _fail("--source needs --root (the dataset root)")
+    size = None
+    if frame_size is not None:
+        try:
+            w, h = (int(v) for v in frame_size.lower().split("x"))
+            if w < 8 or h < 8:
+                raise ValueError
+            size = (w, h)
+        except ValueError:
+            _fail(f"--frame-size must be WxH (e.g. 456x256), not {frame_size!r}")
+    try:
+        cfg = load_config(config, parse_sets(sets))
+    except ConfigError as e:
+        _fail(str(e))
+    opts = {k: v for k, v in (("split", source_split), ("times", times)) if v is not None}
+    try:
+        src = build_source(source, root.expanduser().resolve(), opts)
+        src.validate()
+        refs = src.clips()
+    except SourceError as e:
+        _fail(str(e))
+    refs = refs if limit is None else refs[:limit]
+    return predict_source(ckpt, refs, target, frame_size=size, classify=cfg.classify if classify else None,
+                          **kw)  # type: ignore[arg-type]

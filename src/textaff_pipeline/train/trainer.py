@@ -34,6 +34,7 @@ import logging
 import math
 import random
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -58,7 +59,7 @@ log = logging.getLogger(__name__)
 __all__ = ["IDENTITY_FIELDS", "TrainConfig", "TrainConfigMismatch", "TrainResult", "amp_context", "evaluate_model",
            "format_record", "lr_factor", "pick_device", "train"]
 
-TEXT_COLUMNS = ["clip_id", "video_id", "narration", "verb", "noun", "tool"]
+TEXT_COLUMNS = ["clip_id", "video_id", "narration", "verb", "noun", "tool", "width", "height"]
 
 
 @dataclass
@@ -228,6 +229,12 @@ def format_record(record: Mapping[str, Any]) -> str:
     return line + f"; {record['seconds']:.1f} s"
 
 
+def most_common_size(rows: list[dict[str, Any]]) -> list[int]:
+    """The most frequent (width, height) of tuple rows, as [w, h]."""
+    sizes = Counter((int(r["width"]), int(r["height"])) for r in rows)
+    return list(sizes.most_common(1)[0][0])
+
+
 def _seed_all(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
@@ -249,6 +256,7 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
     if not rows:
         raise ValueError(f"{cfg.run} has no finished tuples to train on")
     texts = texts_for_rows(rows, cfg.text_mode)
+    frame_size = most_common_size(rows)  # (w, h) of the tuples: `predict --source` samples F_obs at it
     train_split = SplitSpec("train", cfg.val_fraction, cfg.split_seed)
     val_split = SplitSpec("val", cfg.val_fraction, cfg.split_seed)
     fr = split_fractions(cfg.val_fraction)
@@ -293,6 +301,7 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
             "scaler": scaler.state_dict() if fp16 else {}, "step": step, "epoch": epoch, "in_epoch": in_epoch,
             "sums": dict(sums), "history": history, "rng": rng_state(),
             "encoding": {"a_max_frac": float(train_data.a_max_frac), "b_max_frac": float(train_data.b_max_frac)},
+            "frame_size": frame_size,
         })
         model.save_assets(ckpt_dir)
 
