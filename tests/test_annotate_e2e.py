@@ -16,9 +16,6 @@ same clips from the source.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -26,6 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from helpers import chromium, textaff
 from textaff_pipeline.synth.masks import rle_decode
 from textaff_pipeline.vision.contact import region_points
 from textaff_pipeline.vision.curve import CurveParams, curve_points
@@ -33,17 +31,7 @@ from textaff_pipeline.vision.curve import CurveParams, curve_points
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"
 SCREENSHOT = ROOT / "tests" / "_artifacts" / "annotate.png"  # docs/annotate.png is a copy of it
-CHROMIUM = "/usr/bin/chromium"
-CHROMEDRIVER = "/usr/bin/chromedriver"
 TIMEOUT_S = 30
-
-
-def textaff(*args: object, timeout: float = 300) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
-    if proc.returncode != 0:
-        raise AssertionError(f"textaff {' '.join(map(str, args))} -> {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
-    return proc
 
 
 @pytest.fixture(scope="module")
@@ -60,26 +48,7 @@ def truth() -> dict[str, dict]:
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
-    proc = subprocess.run(["bash", str(ROOT / "scripts" / "install_chromium.sh")], capture_output=True, text=True,
-                          timeout=900)
-    if proc.returncode == 3:
-        pytest.skip(f"chromium cannot be installed here: {proc.stderr.strip()}")
-    assert proc.returncode == 0, f"install_chromium.sh failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
-    os.environ.setdefault("SE_OFFLINE", "true")  # Selenium must not look for drivers on the network
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1280,1000",
-                "--force-device-scale-factor=1", f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"):
-        opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    driver.set_page_load_timeout(60)
-    yield driver
-    driver.quit()
+    yield from chromium(tmp_path_factory.mktemp("chromium-profile"), (1280, 1000))
 
 
 @pytest.fixture

@@ -18,20 +18,13 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
 
+from helpers import textaff
 from textaff_pipeline.io.parquet import TUPLE_SCHEMA, decode_heatmap, decode_image
 from textaff_pipeline.state import read_errors, read_tuples
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "data_samples"
 LAYOUTS = ["local", "epic", "ego4d"]
-
-
-def textaff(*args: str, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"textaff {' '.join(map(str, args))} -> {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
-    return proc
 
 
 def n_sample_clips(layout: str) -> int:

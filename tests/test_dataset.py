@@ -18,6 +18,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from helpers import textaff
 from textaff_pipeline.dataset import (
     DEFAULT_SPLITS,
     TupleDataset,
@@ -42,10 +43,7 @@ PARAMS = ("traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi", "traj_b", "t
 def run(tmp_path_factory) -> Path:
     """Three clips of data_samples/local built by the pipeline, one shard each."""
     out = tmp_path_factory.mktemp("ds") / "run"
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", "build", str(SAMPLE), "--source", "local",
-                           "--out", str(out), "--limit", "3", "--shard-size", "1"],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    textaff("build", SAMPLE, "--source", "local", "--out", out, "--limit", "3", "--shard-size", "1", timeout=300)
     assert len(done_shards(out)) == 3
     return out
 

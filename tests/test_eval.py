@@ -6,8 +6,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -17,6 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
+from helpers import textaff
 from textaff_pipeline.annotations import annotations_from_ground_truth, convert_annotations
 from textaff_pipeline.baselines import gaussian_heatmap, median_displacement, reference_system, reference_systems
 from textaff_pipeline.evaluate import (
@@ -37,13 +36,6 @@ from textaff_pipeline.vision.curve import CurveParams, curve_points
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"
 PARAMS = ("traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi", "traj_b", "traj_phi")
-
-
-def textaff(*args) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, f"textaff {args} -> {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
-    return proc
 
 
 def textaff_here(*args) -> str:

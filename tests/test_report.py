@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from helpers import chromium, textaff
 from textaff_pipeline.io.layout import RunLayout
 from textaff_pipeline.runner import load_run_config
 from textaff_pipeline.state import latest_outcomes, read_tuples
@@ -29,16 +27,6 @@ from textaff_pipeline.state import latest_outcomes, read_tuples
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"
 ARTIFACTS = ROOT / "tests" / "_artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMEDRIVER = "/usr/bin/chromedriver"
-
-
-def textaff(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
-    if proc.returncode != 0:
-        raise AssertionError(f"textaff {' '.join(map(str, args))} -> {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
-    return proc
 
 
 @pytest.fixture(scope="module")
@@ -69,27 +57,7 @@ def run_truth(sample_run):
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
-    """A headless Chromium driven by Selenium through the distribution's chromedriver."""
-    proc = subprocess.run(["bash", str(ROOT / "scripts" / "install_chromium.sh")], capture_output=True, text=True,
-                          timeout=900)
-    if proc.returncode == 3:
-        pytest.skip(f"chromium cannot be installed here: {proc.stderr.strip()}")
-    assert proc.returncode == 0, f"install_chromium.sh failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
-    os.environ.setdefault("SE_OFFLINE", "true")  # Selenium must not look for drivers on the network
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1280,900",
-                f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"):
-        opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    driver.set_page_load_timeout(60)
-    yield driver
-    driver.quit()
+    yield from chromium(tmp_path_factory.mktemp("chromium-profile"), (1280, 900))
 
 
 def severe(logs: list[dict]) -> list[dict]:
@@ -189,6 +157,5 @@ def test_inspect_prints_the_tuple_and_renders_debug_on_demand(sample_run, run_tr
     out = textaff("inspect", sample_run, bad, "--no-render").stdout
     e = run_truth["errors"][bad]
     assert f"failed in {e['stage']} ({e['error_type']}" in out
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", "inspect", str(sample_run), "no-such-clip"],
-                          capture_output=True, text=True, timeout=120)
+    proc = textaff("inspect", sample_run, "no-such-clip", check=False, timeout=120)
     assert proc.returncode == 2 and "not in the run's manifest" in proc.stderr

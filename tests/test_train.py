@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import string
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -19,6 +18,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from helpers import textaff
 from textaff_pipeline.annotations import annotations_from_ground_truth, write_annotations
 from textaff_pipeline.dataset import TupleIndexDataset, split_of
 from textaff_pipeline.evaluate import evaluate_files
@@ -51,10 +51,8 @@ def one_thread():
 @pytest.fixture(scope="module")
 def run4(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("train") / "run4"
-    proc = subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", "build", str(SAMPLE), "--source", "local",
-                           "--out", str(out), "--limit", "4", "--set", "homography.feature=orb"],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    textaff("build", SAMPLE, "--source", "local", "--out", out, "--limit", "4", "--set", "homography.feature=orb",
+            timeout=300)
     return out
 
 
