@@ -143,8 +143,9 @@ def test_debug_folder_of_a_ground_truth_clip(gt_clip, tmp_path):
     assert nums["status"] == "ok" and nums["error"] is None
     assert sorted(nums["files"]) == sorted(p.name for p in folder.glob("*.png"))
     assert set(nums["files"]) == set(PANEL_FILES), nums["panels_skipped"]
-    # the recomputed F_obs <- F_inter matches give the true homography
+    # the recomputed F_obs <- F_inter correspondences (the stage's link method) give the true homography
     m = nums["matches"]
+    assert m["method"] == CFG.homography.links
     assert m["ok"] and m["n_inliers"] >= CFG.homography.min_inliers
     H = np.asarray(m["H_b_to_a"])
     assert corner_error(H, np.asarray(clip.gt["H_inter_to_obs"]), st.grays[0].shape) < 2.0
@@ -157,6 +158,17 @@ def test_debug_folder_of_a_ground_truth_clip(gt_clip, tmp_path):
     inter = cv2.cvtColor(cv2.imread(str(folder / "inter.png")), cv2.COLOR_BGR2RGB)
     c = blob_centre(drawn(inter, st.frames[st.i_inter], draw.CONTACT_MARKER))
     assert np.linalg.norm(c - np.asarray(clip.gt["contact_centroid_inter"])) <= 1.0
+
+
+@pytest.mark.parametrize("links", ["features", "flow"])
+def test_matches_panel_uses_the_stages_link_method(gt_clip, links):
+    from dataclasses import replace
+
+    clip, st = gt_clip
+    cfg = replace(CFG, homography=replace(CFG.homography, links=links))
+    m = render_clip_debug(st, None, cfg).numbers["matches"]
+    assert m["method"] == links and m["ok"]
+    assert corner_error(np.asarray(m["H_b_to_a"]), np.asarray(clip.gt["H_inter_to_obs"]), st.grays[0].shape) < 2.0
 
 
 def test_failed_clip_draws_what_exists_and_drops_stale_panels(gt_clip, tmp_path):

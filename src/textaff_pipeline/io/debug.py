@@ -3,8 +3,11 @@ it acts, and `numbers.json` with the figures behind them.
 
     inter.png        F_inter: hand (or tool) mask, contact region, hand / object / tool boxes,
                      contact centroid
-    matches.png      feature matches of one link (default F_obs <- F_inter, matched directly),
-                     inliers green, outliers red, masked-out pixels darkened
+    matches.png      the correspondences of one link (default F_obs <- F_inter) by the stage's
+                     link method: flow (homography.links=flow: F_obs's masked corners followed
+                     into F_inter, seeded by the clip's own homographies when it has them) or
+                     features (detected and matched directly); inliers green, outliers red,
+                     masked-out pixels darkened
     chain.png        the homography chain's health: each frame's corner shift into F_obs, and
                      the inliers of every link when the homography stage kept its links
     obs.png          F_obs: heatmap, projected contact points and centroid, projected track,
@@ -16,7 +19,7 @@ it acts, and `numbers.json` with the figures behind them.
 A failed clip has whatever its stages got to: each panel is drawn from the fields that exist,
 and a panel that cannot be drawn is listed under `panels_skipped` (why) in numbers.json. The
 figures of `matches.png` are recomputed here (the homography stage keeps no keypoints): the
-same masked features and matching as the stage, for the chosen pair of frames.
+same masks and link method as the stage, for the chosen pair of frames.
 
 `write_clip_debug` is the runner's hook (called after each clip it debugs; DebugPolicy says
 which); `render_clip_debug` builds the same images and numbers in memory. Every file is
@@ -39,8 +42,9 @@ from .. import draw
 from ..config import RunConfig
 from ..types import Box, ClipState, ErrorRecord
 from ..vision.curve import CurveParams, curve_points
-from ..vision.homography import (FEATURES, LinkResult, detect_features, estimate_from_features,
-                                 image_corners, match_features, project_points)
+from ..vision.homography import (FEATURES, FlowFrame, LinkResult, detect_features, estimate_flow,
+                                 estimate_from_features, flow_correspondences, image_corners, match_features,
+                                 project_points)
 from .atomic import write_bytes, write_json
 from .layout import RunLayout
 
@@ -235,6 +239,33 @@ def _frame_index(state: ClipState, k: int) -> int | None:
     return int(state.frame_indices[k]) if 0 <= k < len(state.frame_indices) else None
 
 
+def _pair_seed(state: ClipState, a: int, b: int) -> np.ndarray | None:
+    """H mapping frame b into frame a from the clip's homographies into F_obs, or None."""
+    ha, hb = state.H_to_obs.get(a), state.H_to_obs.get(b)
+    if ha is None or hb is None:
+        return None
+    try:
+        return np.linalg.inv(np.asarray(ha, dtype=np.float64)) @ np.asarray(hb, dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _pair_correspondences(state: ClipState, a: int, b: int, ma: np.ndarray | None, mb: np.ndarray | None,
+                          hc: Any) -> tuple[np.ndarray, np.ndarray, LinkResult, str]:
+    """(pts_a (M, 2), pts_b (M, 2), the link estimated from them, a label) by the stage's link
+    method."""
+    if hc.links == "flow":
+        fa, fb = FlowFrame(state.grays[a], ma), FlowFrame(state.grays[b], mb)
+        seed = _pair_seed(state, a, b)
+        pts_a, pts_b = flow_correspondences(fa, fb, fa.corners(hc), hc, seed)
+        lk = estimate_flow(fa, fb, hc, seed)
+        how = "seeded by the clip's H" if seed is not None else "unseeded"
+        return pts_a, pts_b, lk, f"flow: corners {len(fa.corners(hc))}, followed {len(pts_a)} ({how})"
+    fa, fb = detect_features(state.grays[a], ma, hc), detect_features(state.grays[b], mb, hc)
+    pts_a, pts_b = match_features(fa, fb, hc.ratio, FEATURES[hc.feature].norm)  # (M, 2) each
+    return pts_a, pts_b, estimate_from_features(fa, fb, hc), f"{hc.feature} kp {fa.n}/{fb.n}, matches {len(pts_a)}"
+
+
 def _panel_matches(state: ClipState, cfg: RunConfig, out: ClipDebug, link: tuple[int, int] | None) -> None:
     a, b = link if link is not None else (state.i_obs, state.i_inter)
     if not (0 <= a < len(state.grays) and 0 <= b < len(state.grays)):
@@ -243,10 +274,7 @@ def _panel_matches(state: ClipState, cfg: RunConfig, out: ClipDebug, link: tuple
         raise _Skip("F_obs and F_inter are the same frame")
     hc = cfg.homography
     ma, mb = _feature_mask(state, a, cfg), _feature_mask(state, b, cfg)
-    fa = detect_features(state.grays[a], ma, hc)
-    fb = detect_features(state.grays[b], mb, hc)
-    pts_a, pts_b = match_features(fa, fb, hc.ratio, FEATURES[hc.feature].norm)  # (M, 2) each
-    lk = estimate_from_features(fa, fb, hc)
+    pts_a, pts_b, lk, label = _pair_correspondences(state, a, b, ma, mb, hc)
     lk.pos_a, lk.pos_b, lk.kind = a, b, "pair"
     if lk.H is not None and len(pts_a):
         err = np.linalg.norm(project_points(lk.H, pts_b) - pts_a, axis=1)  # (M,)
@@ -256,13 +284,13 @@ def _panel_matches(state: ClipState, cfg: RunConfig, out: ClipDebug, link: tuple
     status = "ok" if lk.ok else f"broken: {lk.reason}"
     lines = [f"left: position {a} (frame {_frame_index(state, a)})   right: position {b} "
              f"(frame {_frame_index(state, b)})",
-             f"{hc.feature} kp {fa.n}/{fb.n}, matches {len(pts_a)}, inliers {int(inl.sum())}, "
-             f"rmse {lk.inlier_rmse:.2f} px",
+             f"{label}, inliers {int(inl.sum())}, rmse {lk.inlier_rmse:.2f} px",
              status[:90]]
     md = draw.draw_matches(state.grays[a], state.grays[b], pts_a, pts_b, inl, mask_a=ma, mask_b=mb,
                            seed=state.seed, lines=lines)
     out.images["matches.png"] = md.image
-    out.numbers["matches"] = {**_link_dict(lk), "H_b_to_a": None if lk.H is None else lk.H.tolist(),
+    out.numbers["matches"] = {**_link_dict(lk), "method": lk.method,
+                              "H_b_to_a": None if lk.H is None else lk.H.tolist(),
                               "inliers_at_threshold": int(inl.sum()),
                               "drawn_inliers": md.n_drawn_inliers, "drawn_outliers": md.n_drawn_outliers,
                               "masked_a": ma is not None, "masked_b": mb is not None}
