@@ -258,3 +258,24 @@ def test_backends_come_from_the_registry(monkeypatch):
     assert clf.classify_many([ClassifyRequest("x")])[0].tool == "spork"
     with pytest.raises(ValueError, match="always"):
         build_classifier(replace(ClassifyConfig(), backend="nonesuch"))
+
+
+def test_classify_command_labels_a_source_and_names_a_bad_one(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from textaff_pipeline.cli import app
+
+    sample = Path(__file__).resolve().parents[1] / "data_samples" / "epic"
+    truth = {g["clip_id"]: g for g in map(json.loads, (sample / "ground_truth.jsonl").read_text().splitlines())}
+    res = CliRunner().invoke(app, ["classify", str(sample), "--source", "epic", "--out", str(tmp_path / "r")])
+    assert res.exit_code == 0, res.output
+    df = pd.read_parquet(tmp_path / "r" / "classify.parquet")
+    assert sorted(df["clip_id"]) == sorted(truth)  # every clip of the source, one row each
+    for r in df.astype(object).where(df.notna(), None).itertuples():  # (missing tool: None)
+        # the synthetic narrations are unambiguous: the offline rules get them all
+        assert (r.interaction, r.tool) == (truth[r.clip_id]["interaction"], truth[r.clip_id]["tool"]), r.narration
+    res = CliRunner().invoke(app, ["classify", str(sample), "--source", "nope", "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2 and "unknown source 'nope'" in res.output
+    assert not (tmp_path / "x").exists()  # nothing written for a bad source

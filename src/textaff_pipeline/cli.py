@@ -11,7 +11,7 @@ from typing import Any, Optional
 
 import typer
 
-from .commands.common import fail, parse_sets, setup_logging
+from .commands.common import config_or_fail, fail, parse_sets, setup_logging, source_clips_or_fail
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
@@ -258,22 +258,10 @@ def classify(
     """Run the interaction classification alone over a source: writes OUT/classify.parquet and the
     answer cache that `textaff build --out OUT` then reuses."""
     _setup_logging(verbose)
-    from .config import ConfigError, load_config
-    from .sources.base import SourceError, build_source
     from .stages.classify import classify_refs
 
-    try:
-        cfg = load_config(config, _parse_sets(set_))
-    except ConfigError as e:
-        _fail(str(e))
-    opts = {k: v for k, v in (("split", split), ("times", times)) if v is not None}
-    try:
-        src = build_source(source, root.resolve(), opts)
-        src.validate()
-        refs = src.clips()
-    except SourceError as e:
-        _fail(str(e))
-    refs = refs if limit is None else refs[:limit]
+    cfg = config_or_fail(config, set_)
+    refs = source_clips_or_fail(source, root, split, times, limit)
     out.mkdir(parents=True, exist_ok=True)
     df = classify_refs(refs, cfg, out)
     ok = df["error_type"].isna()

@@ -1,9 +1,11 @@
-"""What every command shares: the one-line error exit, `key=value` overrides, console logging."""
+"""What every command shares: the one-line error exit, `key=value` overrides, console logging,
+and reading a config or a source's clips with a one-line error."""
 
 from __future__ import annotations
 
 import logging
-from typing import Any, NoReturn
+from pathlib import Path
+from typing import Any, NoReturn, Optional
 
 import typer
 import yaml
@@ -35,3 +37,29 @@ def setup_logging(verbose: bool) -> None:
     root = logging.getLogger()
     root.addHandler(handler)
     root.setLevel(logging.INFO)
+
+
+def config_or_fail(config: Optional[Path], sets: list[str]) -> Any:
+    """The RunConfig of a YAML preset (or the defaults) with `--set` overrides; exit 2 on a bad one."""
+    from ..config import ConfigError, load_config
+
+    try:
+        return load_config(config, parse_sets(sets))
+    except ConfigError as e:
+        fail(str(e))
+
+
+def source_clips_or_fail(source: str, root: Path, split: Optional[str] = None, times: Optional[str] = None,
+                         limit: Optional[int] = None) -> list:
+    """The ClipRefs of a source (its build options `split` / `times`), validated before any work,
+    the first `limit` of them; exit 2 with the source's one-line reason when it is unreadable."""
+    from ..sources.base import SourceError, build_source
+
+    opts = {k: v for k, v in (("split", split), ("times", times)) if v is not None}
+    try:
+        src = build_source(source, root.expanduser().resolve(), opts)
+        src.validate()
+        refs = src.clips()
+    except (SourceError, KeyError) as e:
+        fail(str(e).strip("'\""))
+    return refs if limit is None else refs[:limit]

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from .common import fail as _fail
-from .common import parse_sets, setup_logging
+from .common import config_or_fail, parse_sets, setup_logging, source_clips_or_fail
 
 
 def _threads(n: Optional[int]) -> None:
@@ -136,8 +136,6 @@ def register(app: typer.Typer) -> None:
 def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path, source_split: Optional[str],
                     times: Optional[str], limit: Optional[int], frame_size: Optional[str], classify: bool,
                     config: Optional[Path], sets: list[str], **kw: object) -> object:
-    from ..config import ConfigError, load_config
-    from ..sources.base import SourceError, build_source
     from ..train.predict import predict_source
 
     if root is None:
@@ -151,17 +149,7 @@ def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path,
             size = (w, h)
         except ValueError:
             _fail(f"--frame-size must be WxH (e.g. 456x256), not {frame_size!r}")
-    try:
-        cfg = load_config(config, parse_sets(sets))
-    except ConfigError as e:
-        _fail(str(e))
-    opts = {k: v for k, v in (("split", source_split), ("times", times)) if v is not None}
-    try:
-        src = build_source(source, root.expanduser().resolve(), opts)
-        src.validate()
-        refs = src.clips()
-    except SourceError as e:
-        _fail(str(e))
-    refs = refs if limit is None else refs[:limit]
+    cfg = config_or_fail(config, sets)
+    refs = source_clips_or_fail(source, root, source_split, times, limit)
     return predict_source(ckpt, refs, target, frame_size=size, classify=cfg.classify if classify else None,
                           **kw)  # type: ignore[arg-type]
