@@ -111,4 +111,5 @@ fit:
   a_max_frac: 1.0
   b_max_frac: 1.0
   noise_floor_px: 0.01
+  min_rotation_frac: 0.002
   max_nfev: 200

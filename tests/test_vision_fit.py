@@ -35,13 +35,32 @@ def random_curve(rng: np.random.Generator, kind: str) -> CurveParams:
     return CurveParams(rng.uniform(60, 400), rng.uniform(60, 200), th, a, rng.uniform(-4, 4), b, rng.uniform(-4, 4))
 
 
+def straightness_gap(p: CurveParams) -> float:
+    """Largest distance (px) of the curve from its own least-squares straight line x0 + t B
+    (fitted on the 16 samples the fit sees, measured over the window)."""
+    A = np.c_[np.ones_like(T16), T16]  # (16, 2)
+    coef = np.linalg.lstsq(A, curve_points(p, T16), rcond=None)[0]  # (2, 2)
+    return float(np.linalg.norm(curve_points(p, DENSE) - np.c_[np.ones_like(DENSE), DENSE] @ coef, axis=1).max())
+
+
+MIN_ROT_PX = CFG.min_rotation_frac * float(np.hypot(*SIZE))
+
+
 @pytest.mark.parametrize("kind", ["general", "translation", "rotation"])
 def test_noiseless_curves_are_recovered(kind):
     rng = np.random.default_rng({"general": 0, "translation": 1, "rotation": 2}[kind])
+    exact = 0
     for i in range(25):
         p = random_curve(rng, kind)
         res = fit_curve(T16, curve_points(p, T16), CFG, seed=i, size=SIZE)
         assert res.success and res.n_points == 16
+        if kind != "translation" and straightness_gap(p) < 2 * MIN_ROT_PX:
+            # a sub-pixel arc: the straight line may stand in for it, within the visibility bound
+            assert curve_gap(res.params, p) < 2 * MIN_ROT_PX, (p, res.params)
+            if straightness_gap(p) < 0.5 * MIN_ROT_PX:
+                assert res.model == "translation" and res.params.theta == 0.0
+            continue
+        exact += 1
         assert curve_gap(res.params, p) < 1e-6, (p, res.params)
         assert res.rmse < 1e-6
         q = res.params
@@ -55,6 +74,24 @@ def test_noiseless_curves_are_recovered(kind):
             assert q.a == pytest.approx(p.a, rel=1e-6)
         if kind == "rotation":
             assert q.b < 1e-6
+    assert exact >= 20  # most random curves are visibly curved: the exact recovery is what is tested
+
+
+def test_a_sub_pixel_arc_on_a_straight_push_is_a_translation():
+    # the pseudo-labels' failure this guards against: theta = pi, a = 0.1 px on a 50 px push
+    p = CurveParams(200.0, 120.0, np.pi, 0.1, 1.3, 50.0, 1.7)
+    pts = curve_points(p, T16)
+    res = fit_curve(T16, pts, CFG, seed=0, size=SIZE)
+    assert res.model == "translation" and (res.params.theta, res.params.a, res.params.psi) == (0.0, 0.0, 0.0)
+    assert res.params.b == pytest.approx(50.0, abs=0.3) and res.params.phi == pytest.approx(1.7, abs=0.01)
+    assert curve_gap(res.params, p) < 0.3
+    # the BIC alone (min_rotation_frac = 0) keeps the noise-level rotation, exactly
+    old = fit_curve(T16, pts, dataclasses.replace(CFG, min_rotation_frac=0.0), seed=0, size=SIZE)
+    assert old.model == "full" and curve_gap(old.params, p) < 1e-6
+    # a visible arc (a 5 px bulge over the window) is kept
+    q = CurveParams(200.0, 120.0, 1.2, 40.0, 1.3, 50.0, 1.7)
+    assert straightness_gap(q) > 2 * MIN_ROT_PX
+    assert fit_curve(T16, curve_points(q, T16), CFG, seed=0, size=SIZE).model == "full"
 
 
 def test_uneven_and_missing_samples():

@@ -147,6 +147,8 @@ class FitConfig:
     b_max_frac: float = 1.0  # translation components |b cos phi|, |b sin phi| <= this x diagonal
     noise_floor_px: float = 0.01  # noise-scale floor of the BIC choice between rotation +
     # translation and translation only (keeps exact, noiseless fits comparable)
+    min_rotation_frac: float = 0.002  # a rotation is kept only when the curve leaves the straight
+    # fit by at least this x image diagonal (vision/fit.py; 0 = the BIC alone decides)
     max_nfev: int = 200  # function evaluations per start
 
 

@@ -12,7 +12,7 @@ from .base import StageContext
 
 class FitStage:
     name = "fit"
-    version = "1"
+    version = "2"
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.fit

@@ -18,6 +18,12 @@ Choices (documented here because they shape the labels):
   a robust noise scale, the MAD of the full model's residuals floored at cfg.noise_floor_px so
   exact fits compare sensibly). That settles theta = 0, where a and psi are unidentifiable, and
   keeps noise on a straight path from being fitted as a wide, slight arc.
+- The rotation must also be visible: the full curve must leave the translation-only curve by at
+  least cfg.min_rotation_frac x image diagonal (1 px at 456x256) somewhere in the window, else the
+  translation is kept. On clean tracks the BIC alone keeps sub-pixel "rotations" (theta near
+  +-pi with a of a tenth of a pixel on a straight push), whose theta, a and psi are noise: the
+  same path then has wildly different parameters from clip to clip, which a model trained on the
+  parameters cannot learn.
 - Output is canonical (curve.canonical): a >= 0, b >= 0, psi and phi in (-pi, pi], a = theta =
   psi = 0 without rotation and b = phi = 0 without translation. (a, psi) and (-a, psi + pi)
   are the same curve; the canonical form picks a >= 0.
@@ -173,6 +179,11 @@ def _starts(t: np.ndarray, P: np.ndarray, cfg: FitConfig, rng: np.random.Generat
     return out
 
 
+def _full_points(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """f(t) of the full model's vector q = (x0, y0, theta, a, psi, Bx, By). -> (T, 2)"""
+    return (_full_residual(q, t, np.zeros((t.shape[0], 2)))).reshape(2, -1).T
+
+
 def _robust_rms(cost: float, n_res: int) -> float:
     return float(np.sqrt(2.0 * max(cost, 0.0) / max(n_res, 1)))
 
@@ -244,7 +255,11 @@ def fit_curve(
             if full is None or r.cost < full.cost:
                 full = r
         assert full is not None
-        if _rotation_pays(float(full.cost), float(tr.cost), full.fun, cfg.noise_floor_px):
+        tt = np.linspace(0.0, 1.0, 33)
+        q_tr = np.array([tr.x[0], tr.x[1], 0.0, 0.0, 0.0, tr.x[2], tr.x[3]])
+        apart = float(np.max(np.linalg.norm(_full_points(full.x, tt) - _full_points(q_tr, tt), axis=1)))
+        if apart >= cfg.min_rotation_frac * diag and _rotation_pays(float(full.cost), float(tr.cost), full.fun,
+                                                                    cfg.noise_floor_px):
             best_model, best_q, best_cost, best_status = "full", full.x, float(full.cost), int(full.status)
 
     if best_model == "full":
