@@ -153,6 +153,29 @@ def test_clipseg_heatmap_is_the_library_forward_and_cls_is_decoder_token_zero():
     torch.testing.assert_close(ours.params, m.traj_head(last[:, 0]))
 
 
+def test_cls_text_head_reads_the_decoder_cls_and_the_text_embedding(tmp_path):
+    torch.manual_seed(0)
+    m = build_model("clipseg", options={"traj_input": "cls+text"}, texts=["open jar", "turn box"]).eval()
+    x = torch.rand(2, 3, 64, 64)
+    texts = ["open jar", "turn box"]
+    with torch.no_grad():
+        ours = m(x, texts)
+        ids, mask = m.tokenizer(texts)
+        lib = m.seg(input_ids=ids, pixel_values=(x - m.mean) / m.std, attention_mask=mask, output_hidden_states=True)
+    torch.testing.assert_close(ours.heat_logits, lib.logits)  # the heatmap path is unchanged
+    feats = torch.cat([lib.decoder_output.hidden_states[-1][:, 0], lib.conditional_embeddings], dim=1)
+    torch.testing.assert_close(ours.params, m.traj_head(feats))
+    # the head travels with the checkpoint's spec
+    from textaff_pipeline.train.models import model_from_spec
+
+    again = model_from_spec(m.spec(), tmp_path)
+    again.load_state_dict(m.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(again.eval()(x, texts).params, ours.params)
+    with pytest.raises(ValueError, match="traj_input"):
+        build_model("clipseg", options={"traj_input": "text"}, texts=["open jar"])
+
+
 def test_loss_falls_and_validation_reports_the_paper_metrics(trained, run4):
     h = trained.history
     assert trained.finished and trained.step == 8 and len(h) == 8

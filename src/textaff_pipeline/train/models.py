@@ -21,7 +21,12 @@ logits. The trajectory MLP reads the decoder's CLS output: the output of the las
 `CLIPSegDecoderLayer` (the decoder's token sequence, (B, 1 + N, reduce_dim), taken with a forward
 hook on `decoder.layers[-1]`) at token 0, the CLS position of the vision tokens, which the
 decoder itself drops (`output[:, 1:, :]`) before the transposed convolution. So the MLP sees
-the same FiLM-conditioned, self-attended features the heatmap comes from. The library's own
+the same FiLM-conditioned, self-attended features the heatmap comes from (`traj_input="cls"`, the
+paper's head). `traj_input="cls+text"` also gives the MLP the text embedding the decoder is
+conditioned on, concatenated to the CLS output: a random tiny text encoder's embeddings start
+nearly alike (the text moves the CLS output by ~4 % of its size at init), and on a few hundred
+clips such a model memorises the images before it learns the verb -> motion mapping through
+FiLM alone (benchmarks/RESULTS.md, issue 11). The library's own
 `CLIPSegForImageSegmentation.forward` is not used because it runs CLIP under `no_grad`; this
 module calls the same pieces (`clip.vision_model`, `clip.get_text_features`, `decoder`) so that
 the backbone can be trained when it is not pretrained.
@@ -192,7 +197,7 @@ def model_from_spec(spec: Mapping[str, Any], folder: Path) -> AffordanceModel:
 @dataclass
 class CLIPSegOptions:
     """A random CLIPSeg configuration (tiny by default), and the head / training switches.
-    With `init` only mlp_hidden, freeze_backbone and max_text_length apply."""
+    With `init` only mlp_hidden, traj_input, freeze_backbone and max_text_length apply."""
 
     image_size: int = 64
     patch_size: int = 8
@@ -211,12 +216,14 @@ class CLIPSegOptions:
     extract_layers: tuple[int, ...] | None = None  # default: every vision layer
     complex_deconv: bool = False  # CLIPSeg's two-step transposed convolution (patch_size // 4 twice)
     mlp_hidden: int = 64
+    traj_input: str = "cls"  # what the trajectory MLP reads: "cls" (the paper's) | "cls+text" (module docstring)
     freeze_backbone: bool | None = None  # default: True with init, False for a random model
     min_word_count: int = 1  # word vocabulary of a random model
     heat_prior: float | None = 0.005  # random model: the heatmap's starting value (None: the library's init)
     heat_init_scale: float = 0.1  # random model: the transposed convolution's initial weights scaled by this
 
 
+TRAJ_INPUTS = ("cls", "cls+text")
 _ARCH_OPTIONS = ("image_size", "patch_size", "hidden_size", "layers", "heads", "intermediate_size",
                  "text_hidden_size", "text_layers", "text_heads", "projection_dim", "reduce_dim", "decoder_heads",
                  "decoder_intermediate_size", "extract_layers", "complex_deconv", "min_word_count", "heat_prior",
@@ -249,8 +256,11 @@ class CLIPSegAffordance(AffordanceModel):
     name = "clipseg"
 
     def __init__(self, seg: nn.Module, tokenizer: TextTokenizer, image_size: int, mean: Sequence[float],
-                 std: Sequence[float], mlp_hidden: int, freeze_backbone: bool, source: str | None = None):
+                 std: Sequence[float], mlp_hidden: int, freeze_backbone: bool, source: str | None = None,
+                 traj_input: str = "cls"):
         super().__init__()
+        if traj_input not in TRAJ_INPUTS:
+            raise ValueError(f"unknown traj_input {traj_input!r}; one of {TRAJ_INPUTS}")
         self.seg = seg
         self.tokenizer = tokenizer
         self.image_size = int(image_size)
@@ -260,7 +270,9 @@ class CLIPSegAffordance(AffordanceModel):
         self.mlp_hidden = int(mlp_hidden)
         self.freeze_backbone = bool(freeze_backbone)
         self.source = source
-        self.traj_head = _mlp(seg.config.reduce_dim, self.mlp_hidden, DIM)
+        self.traj_input = traj_input
+        d_in = seg.config.reduce_dim + (seg.config.projection_dim if traj_input == "cls+text" else 0)
+        self.traj_head = _mlp(d_in, self.mlp_hidden, DIM)
         for p in self.seg.clip.parameters():
             p.requires_grad_(not self.freeze_backbone)
         self._decoded: torch.Tensor | None = None
@@ -285,14 +297,17 @@ class CLIPSegAffordance(AffordanceModel):
             logits = F.interpolate(logits[:, None], size=x.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
         if self._decoded is None:
             raise RuntimeError("the CLIPSeg decoder's last layer was not run")
-        cls = self._decoded[:, 0]  # (B, reduce_dim)
-        return AffordanceOutput(heat_logits=logits, params=self.traj_head(cls))
+        feats = self._decoded[:, 0]  # (B, reduce_dim): the CLS output
+        if self.traj_input == "cls+text":
+            feats = torch.cat([feats, cond.to(feats.dtype)], dim=1)  # (B, reduce_dim + projection_dim)
+        return AffordanceOutput(heat_logits=logits, params=self.traj_head(feats))
 
     def spec(self) -> dict[str, Any]:
         return {
             "model": self.name, "config": self.seg.config.to_dict(), "tokenizer": self.tokenizer.spec(),
             "image_size": self.image_size, "mean": self.mean.view(3).tolist(), "std": self.std.view(3).tolist(),
             "mlp_hidden": self.mlp_hidden, "freeze_backbone": self.freeze_backbone, "source": self.source,
+            "traj_input": self.traj_input,
         }
 
     def save_assets(self, folder: Path) -> None:
@@ -304,7 +319,7 @@ class CLIPSegAffordance(AffordanceModel):
 
         seg = CLIPSegForImageSegmentation(CLIPSegConfig.from_dict(dict(spec["config"])))
         return cls(seg, tokenizer_from_spec(spec["tokenizer"], folder), spec["image_size"], spec["mean"], spec["std"],
-                   spec["mlp_hidden"], spec["freeze_backbone"], spec.get("source"))
+                   spec["mlp_hidden"], spec["freeze_backbone"], spec.get("source"), spec.get("traj_input", "cls"))
 
 
 def _prior_init(head: nn.Module, prior: float, scale: float) -> None:
@@ -345,7 +360,8 @@ def _build_clipseg(req: BuildRequest) -> AffordanceModel:
         if o.heat_prior is not None:
             _prior_init(seg.decoder.transposed_convolution, o.heat_prior, o.heat_init_scale)
         freeze = False if o.freeze_backbone is None else o.freeze_backbone
-        return CLIPSegAffordance(seg, tok, o.image_size, CLIP_MEAN, CLIP_STD, o.mlp_hidden, freeze, source=None)
+        return CLIPSegAffordance(seg, tok, o.image_size, CLIP_MEAN, CLIP_STD, o.mlp_hidden, freeze, source=None,
+                                 traj_input=o.traj_input)
     given = sorted(k for k in req.options if k in _ARCH_OPTIONS)
     if given:
         raise ValueError(f"option(s) {given} describe a random configuration; with init the model's own is used")
@@ -366,7 +382,8 @@ def _build_clipseg(req: BuildRequest) -> AffordanceModel:
     std = tuple(getattr(ip, "image_std", None) or CLIP_STD)
     size = _processor_size(proc, seg.config.vision_config.image_size)
     freeze = True if o.freeze_backbone is None else o.freeze_backbone
-    return CLIPSegAffordance(seg, tok, size, mean, std, o.mlp_hidden, freeze, source=str(req.init))
+    return CLIPSegAffordance(seg, tok, size, mean, std, o.mlp_hidden, freeze, source=str(req.init),
+                             traj_input=o.traj_input)
 
 
 # ----------------------------------------------------------------------------- MDETR
