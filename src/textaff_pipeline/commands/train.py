@@ -30,7 +30,7 @@ def register(app: typer.Typer) -> None:
                                            "model name (local files only); for mdetr an MDETR checkpoint (.pth). "
                                            "Default: a random (tiny) configuration."),
         model_opt: list[str] = typer.Option([], "--model-opt", help="Model option key=value (CLIPSegOptions / "
-                                            "MDETROptions fields, e.g. image_size=96, code=/path/to/mdetr)."),
+                                            "MDETROptions fields, e.g. image_size=96, traj_input=cls+text, code=/path/to/mdetr)."),
         text: str = typer.Option("full", "--text", help="Text ablation: full | no-verb | no-object | no-text."),
         epochs: int = typer.Option(10, "--epochs", "-e"),
         batch_size: int = typer.Option(16, "--batch-size", "-b"),
