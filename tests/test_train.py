@@ -138,9 +138,10 @@ def test_word_tokenizer():
 # ----------------------------------------------------------------------------- the CLIPSeg extension
 
 
-def test_clipseg_heatmap_is_the_library_forward_and_cls_is_decoder_token_zero():
+@pytest.mark.parametrize("head", ["cls", "cls+text"])
+def test_clipseg_heatmap_is_the_library_forward_and_the_head_reads_decoder_token_zero(head, tmp_path):
     torch.manual_seed(0)
-    m = build_model("clipseg", texts=["open jar", "turn box"]).eval()
+    m = build_model("clipseg", options={"traj_input": head}, texts=["open jar", "turn box"]).eval()
     x = torch.rand(2, 3, 64, 64)
     texts = ["open jar", "turn the box"]
     with torch.no_grad():
@@ -148,22 +149,10 @@ def test_clipseg_heatmap_is_the_library_forward_and_cls_is_decoder_token_zero():
         ids, mask = m.tokenizer(texts)
         lib = m.seg(input_ids=ids, pixel_values=(x - m.mean) / m.std, attention_mask=mask, output_hidden_states=True)
     assert ours.heat_logits.shape == (2, 64, 64) and ours.params.shape == (2, 10)
-    torch.testing.assert_close(ours.heat_logits, lib.logits)
-    last = lib.decoder_output.hidden_states[-1]  # (B, 1 + N, reduce_dim): the last decoder layer
-    torch.testing.assert_close(ours.params, m.traj_head(last[:, 0]))
-
-
-def test_cls_text_head_reads_the_decoder_cls_and_the_text_embedding(tmp_path):
-    torch.manual_seed(0)
-    m = build_model("clipseg", options={"traj_input": "cls+text"}, texts=["open jar", "turn box"]).eval()
-    x = torch.rand(2, 3, 64, 64)
-    texts = ["open jar", "turn box"]
-    with torch.no_grad():
-        ours = m(x, texts)
-        ids, mask = m.tokenizer(texts)
-        lib = m.seg(input_ids=ids, pixel_values=(x - m.mean) / m.std, attention_mask=mask, output_hidden_states=True)
-    torch.testing.assert_close(ours.heat_logits, lib.logits)  # the heatmap path is unchanged
-    feats = torch.cat([lib.decoder_output.hidden_states[-1][:, 0], lib.conditional_embeddings], dim=1)
+    torch.testing.assert_close(ours.heat_logits, lib.logits)  # the heatmap path is the library's, either head
+    feats = lib.decoder_output.hidden_states[-1][:, 0]  # (B, reduce_dim): the last decoder layer's token 0
+    if head == "cls+text":  # ... and the text embedding the decoder is conditioned on
+        feats = torch.cat([feats, lib.conditional_embeddings], dim=1)
     torch.testing.assert_close(ours.params, m.traj_head(feats))
     # the head travels with the checkpoint's spec
     from textaff_pipeline.train.models import model_from_spec
@@ -172,6 +161,9 @@ def test_cls_text_head_reads_the_decoder_cls_and_the_text_embedding(tmp_path):
     again.load_state_dict(m.state_dict())
     with torch.no_grad():
         torch.testing.assert_close(again.eval()(x, texts).params, ours.params)
+
+
+def test_unknown_trajectory_head_is_refused():
     with pytest.raises(ValueError, match="traj_input"):
         build_model("clipseg", options={"traj_input": "text"}, texts=["open jar"])
 

@@ -44,8 +44,10 @@ blurred with `contact.sigma_px` exactly like the pseudo-labels. The pipeline's `
 (a floor for segmentation masks) is replaced by `min_contact_points` (default 2, the fewest a
 Gaussian can be fitted to; a record with one usable point becomes an error row).
 
-Trajectory key points -> parameters: `fit_curve(t, points, fit_cfg, seed, size=(w, h))`; fewer
-than four points get the translation-only model (fit_curve's rule).
+Trajectory key points -> parameters: `fit_curve(t, points, fit_cfg, seed, size=(w, h))` with
+`fit_cfg.min_rotation_frac = 0`: the annotated path is the truth, fitted as it is (the rule that
+drops barely visible rotations shapes training targets, not gold; the BIC still settles a
+straight path); fewer than four points get the translation-only model (fit_curve's rule).
 
 Seeds: each clip's conversion seed is `runner.clip_seed(seed, clip_id)`, so a label does not
 depend on the order of the file.
@@ -385,7 +387,7 @@ def convert_annotation(
     Returns an ErrorRecord (stage "annotation") instead of raising when the record cannot be
     converted (no contact point inside the image, a failed curve fit)."""
     contact = contact or ContactConfig()
-    fit = fit or FitConfig()
+    fit = dataclasses.replace(fit or FitConfig(), min_rotation_frac=0.0)  # gold is fitted as annotated (module docstring)
     cfg = cfg or AnnotationConfig()
     seed = clip_seed(cfg.seed, ann.clip_id)
     try:
