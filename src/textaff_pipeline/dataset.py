@@ -66,6 +66,7 @@ __all__ = [
     "collate_tuples",
     "decode_tuple",
     "done_shards",
+    "resize_to",
     "split_of",
 ]
 
@@ -112,7 +113,9 @@ def _fit_fracs(run_dir: Path, a_max_frac: float | None, b_max_frac: float | None
     return (fa if a_max_frac is None else float(a_max_frac)), (fb if b_max_frac is None else float(b_max_frac))
 
 
-def _resize(a: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+def resize_to(a: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+    """An image or map at size (w, h) (INTER_AREA when shrinking both sides, else bilinear); as it is
+    when size is None or already its size."""
     if size is None or (a.shape[1], a.shape[0]) == tuple(size):
         return a
     shrink = size[0] < a.shape[1] and size[1] < a.shape[0]
@@ -123,8 +126,8 @@ def decode_tuple(
     row: Mapping[str, Any], size: tuple[int, int] | None = None, a_max_frac: float = 1.0, b_max_frac: float = 1.0
 ) -> dict[str, Any]:
     """One schema-v1 row (a dict with COLUMNS) -> the item dict of the module docstring."""
-    rgb = _resize(decode_image(row["image"]), size)  # (H, W, 3) uint8
-    heat = _resize(decode_heatmap(row["heatmap"]), size)  # (H, W) float32
+    rgb = resize_to(decode_image(row["image"]), size)  # (H, W, 3) uint8
+    heat = resize_to(decode_heatmap(row["heatmap"]), size)  # (H, W) float32
     w, h = int(row["width"]), int(row["height"])
     params = CurveParams(*[float(row[c]) for c in PARAM_COLUMNS])
     vec = encode(params, (w, h), a_max_frac, b_max_frac)  # (10,)

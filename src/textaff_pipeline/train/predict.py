@@ -52,7 +52,7 @@ import torch
 
 from .. import SCHEMA_VERSION
 from ..config import ClassifyConfig, FramesConfig
-from ..dataset import done_shards, split_of
+from ..dataset import done_shards, resize_to, split_of
 from ..io.atomic import atomic_path, write_text
 from ..io.parquet import TUPLE_SCHEMA, decode_image, encode_heatmap, encode_jpeg
 from ..types import ClipError, ClipRef
@@ -163,10 +163,7 @@ def _run_batches(run: Path, keep: Callable[[Mapping[str, Any]], bool],
 
 def _model_image(row: Mapping[str, Any], size: tuple[int, int]) -> torch.Tensor:
     """The row's F_obs (JPEG/PNG bytes) as the model's input: (3, H, W) float in [0, 1] at size (w, h)."""
-    rgb = decode_image(row["image"])  # (h, w, 3) uint8
-    if (rgb.shape[1], rgb.shape[0]) != tuple(size):
-        shrink = size[0] < rgb.shape[1] and size[1] < rgb.shape[0]
-        rgb = cv2.resize(rgb, (int(size[0]), int(size[1])), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    rgb = resize_to(decode_image(row["image"]), size)  # (H, W, 3) uint8
     return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div_(255.0)
 
 
