@@ -199,6 +199,29 @@ def test_resume_lands_on_the_same_step_and_weights(run4, tmp_path):
         train(_cfg(run4, tmp_path / "b", epochs=3, batch_size=1, schedule="cosine", lr=1e-2))
 
 
+def test_best_weights_are_the_epoch_with_the_lowest_validation_loss(trained, run4, tmp_path):
+    from textaff_pipeline.train.data import SplitSpec, TrainData
+    from textaff_pipeline.train.trainer import evaluate_model
+
+    losses = [h["val"]["loss"] for h in trained.history]
+    best = load_checkpoint(trained.ckpt_dir, "best")
+    assert best is not None and "optimizer" not in best
+    assert best["epoch"] == 1 + int(np.argmin(losses)) and best["val"] == trained.history[best["epoch"] - 1]["val"]
+    # the stored weights give that validation loss again, independently recomputed
+    model, state = load_trained(trained.ckpt_dir, weights="best")
+    rows = read_tuples(run4, columns=["clip_id", "narration", "verb", "noun", "tool"]).to_pylist()
+    val = TrainData(run4, SplitSpec("val", VAL, 0), model.input_size, texts_for_rows(rows, "full"), batch_size=2)
+    again = evaluate_model(model, val, torch.device("cpu"), traj_weight=state["config"]["traj_weight"])
+    assert again["loss"] == pytest.approx(best["val"]["loss"], rel=1e-5)
+    if best["epoch"] != trained.epoch:  # not the last epoch: other weights than checkpoint.pt's
+        last = load_checkpoint(trained.ckpt_dir)["model"]
+        assert any(not torch.equal(last[k], best["model"][k]) for k in last)
+    res = predict_run(trained.ckpt_dir, run4, tmp_path / "best.parquet", split="val", device="cpu", weights="best")
+    assert res.rows == 2
+    with pytest.raises(ValueError, match="weights"):
+        load_trained(trained.ckpt_dir, weights="median")
+
+
 def test_predictions_round_trip_through_eval(trained, run4, gold, tmp_path):
     out = tmp_path / "preds.parquet"
     res = predict_run(trained.ckpt_dir, run4, out, split="val", device="cpu")

@@ -103,6 +103,8 @@ def register(app: typer.Typer) -> None:
         curve_points: int = typer.Option(11, "--curve-points", help="Points of the written trajectory."),
         decode: str = typer.Option("plain", "--decode", help="plain (angles from the (cos, sin) pairs, lengths as "
                                    "predicted) | expected (lengths scaled by their direction pair's length)."),
+        weights: str = typer.Option("last", "--weights", help="last (checkpoint.pt) | best (best.pt: the epoch "
+                                    "with the lowest validation loss; do not pick it on the split you report)."),
         threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
         verbose: bool = typer.Option(False, "--verbose", "-v"),
     ) -> None:
@@ -121,11 +123,11 @@ def register(app: typer.Typer) -> None:
                 from ..train.predict import predict_run
 
                 res = predict_run(ckpt, run, target, split=split, batch_size=batch_size, device=device,
-                                  images=images, n_curve_points=curve_points, decode_mode=decode)
+                                  images=images, n_curve_points=curve_points, decode_mode=decode, weights=weights)
             else:
                 res = _predict_source(ckpt, source, root, target, source_split, times, limit, frame_size, classify,
                                       config, set_, batch_size=batch_size, device=device, images=images,
-                                      n_curve_points=curve_points, decode_mode=decode)
+                                      n_curve_points=curve_points, decode_mode=decode, weights=weights)
         except (ModelUnavailableError, FileNotFoundError, KeyError, ValueError) as e:
             _fail(str(e).strip("'\""))
         what = f"{split} split" if run is not None else f"source {source}"

@@ -4,6 +4,9 @@
                          the epoch's running loss sums, the RNG states (torch, CUDA, numpy,
                          python), the training config and the model spec, the metrics history;
                          written atomically (a crash leaves the previous one)
+    CKPT/best.pt         the weights of the epoch with the lowest validation loss so far, with the
+                         spec, config, encoding, frame size, epoch, step and its validation figures
+                         (no optimiser: for `predict --weights best`, not for resuming)
     CKPT/model.json      the model spec and training config, readable
     CKPT/metrics.jsonl   one line per finished epoch (rewritten from the history each epoch)
     CKPT/tokenizer/      a pretrained model's tokenizer (save_pretrained), when it has one
@@ -24,10 +27,12 @@ import torch
 
 from ..io.atomic import atomic_path, write_json, write_text
 
-__all__ = ["CHECKPOINT", "FORMAT", "load_checkpoint", "restore_rng", "rng_state", "save_checkpoint",
-           "write_metrics"]
+__all__ = ["BEST", "CHECKPOINT", "FORMAT", "WEIGHTS", "load_checkpoint", "restore_rng", "rng_state", "save_best",
+           "save_checkpoint", "write_metrics"]
 
 CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"
+WEIGHTS = {"last": CHECKPOINT, "best": BEST}  # what `predict --weights` loads
 FORMAT = "textaff-train-checkpoint/1"
 
 
@@ -61,9 +66,21 @@ def save_checkpoint(folder: Path, payload: Mapping[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(folder: Path) -> dict[str, Any] | None:
-    """The checkpoint in `folder`, or None when there is none."""
-    path = Path(folder) / CHECKPOINT
+def save_best(folder: Path, payload: Mapping[str, Any]) -> Path:
+    """Write best.pt (atomically) from a checkpoint payload, without the optimiser's state."""
+    keep = ("config", "spec", "model", "step", "epoch", "encoding", "frame_size", "val")
+    path = Path(folder) / BEST
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, **{k: payload[k] for k in keep if k in payload}}, tmp)
+    return path
+
+
+def load_checkpoint(folder: Path, weights: str = "last") -> dict[str, Any] | None:
+    """The checkpoint in `folder` (weights: last = checkpoint.pt, best = best.pt), or None when
+    there is none."""
+    if weights not in WEIGHTS:
+        raise ValueError(f"unknown weights {weights!r}; one of {tuple(WEIGHTS)}")
+    path = Path(folder) / WEIGHTS[weights]
     if not path.is_file():
         return None
     state = torch.load(path, map_location="cpu", weights_only=True)

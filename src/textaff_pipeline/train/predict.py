@@ -86,13 +86,15 @@ class PredictResult:
     errors_path: Path | None = None  # <out stem>.errors.jsonl when rows were left out
 
 
-def load_trained(ckpt_dir: str | Path, device: torch.device | None = None
+def load_trained(ckpt_dir: str | Path, device: torch.device | None = None, weights: str = "last"
                  ) -> tuple[AffordanceModel, dict[str, Any]]:
-    """The model of a checkpoint folder (eval mode) and the checkpoint's other contents."""
+    """The model of a checkpoint folder (eval mode) and the checkpoint's other contents.
+    weights: last (checkpoint.pt) | best (best.pt, the epoch with the lowest validation loss)."""
     folder = Path(ckpt_dir).expanduser().resolve()
-    state = load_checkpoint(folder)
+    state = load_checkpoint(folder, weights)
     if state is None:
-        raise FileNotFoundError(f"{folder} holds no training checkpoint")
+        what = "training checkpoint" if weights == "last" else "best.pt (no epoch was validated)"
+        raise FileNotFoundError(f"{folder} holds no {what}")
     model = model_from_spec(state["spec"], folder)
     model.load_state_dict(state.pop("model"))
     model.to(device or torch.device("cpu")).eval()
@@ -273,13 +275,14 @@ def _check_decode(decode_mode: str) -> None:
 @torch.no_grad()
 def predict_run(ckpt_dir: str | Path, run: str | Path, out: str | Path, *, split: str = "val", batch_size: int = 16,
                 device: str = "auto", images: bool = True, n_curve_points: int = 11, amp: bool = True,
-                decode_mode: str = "plain", row_group_size: int = 256) -> PredictResult:
-    """Predict for the rows of `run` (one split, or all) and write them to the parquet file `out`."""
+                decode_mode: str = "plain", row_group_size: int = 256, weights: str = "last") -> PredictResult:
+    """Predict for the rows of `run` (one split, or all) and write them to the parquet file `out`
+    (weights: load_trained's)."""
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; one of {SPLITS}")
     _check_decode(decode_mode)
     dev = pick_device(device)
-    model, state = load_trained(ckpt_dir, dev)
+    model, state = load_trained(ckpt_dir, dev, weights)
     cfg = state["config"]
     fr = split_fractions(cfg["val_fraction"])
     if split != "all" and split not in fr:
@@ -300,13 +303,14 @@ def predict_run(ckpt_dir: str | Path, run: str | Path, out: str | Path, *, split
 def predict_source(ckpt_dir: str | Path, refs: Sequence[ClipRef], out: str | Path, *,
                    frame_size: tuple[int, int] | None = None, classify: ClassifyConfig | None = ClassifyConfig(),
                    batch_size: int = 16, device: str = "auto", images: bool = True, n_curve_points: int = 11,
-                   amp: bool = True, decode_mode: str = "plain", row_group_size: int = 256) -> PredictResult:
+                   amp: bool = True, decode_mode: str = "plain", row_group_size: int = 256,
+                   weights: str = "last") -> PredictResult:
     """Predict for the clips of a source (its ClipRefs, e.g. `build_source(...).clips()`) with no
     run: F_obs at t_obs, at `frame_size` (w, h; default the checkpoint's training tuples' size,
     else the frames stage's default), interaction / tool from `classify` (None: null)."""
     _check_decode(decode_mode)
     dev = pick_device(device)
-    model, state = load_trained(ckpt_dir, dev)
+    model, state = load_trained(ckpt_dir, dev, weights)
     if frame_size is None:
         saved = state.get("frame_size")
         frame_size = (int(saved[0]), int(saved[1])) if saved else (FramesConfig().width, FramesConfig().height)

@@ -26,6 +26,9 @@ gradient dominates the shared decoder early on.
   `n_traj_points` points of t in [0, 1], in the stored image's pixels. Means over clips, NaN
   scores left out.
 - A tqdm bar per epoch, and one line per epoch in CKPT/metrics.jsonl.
+- CKPT/best.pt: the weights of the epoch whose validation loss is the lowest so far (written
+  when an epoch beats every earlier one; `predict --weights best`). Selecting on the validation
+  split makes it unfit for reporting figures on that same split.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from ..metrics import heatmap_scores, trajectory_scores_batch
 from ..state import read_tuples
 from ..vision.curve import canonical, curve_points
 from ..vision.encoding import decode
-from .checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint, write_metrics
+from .checkpoint import load_checkpoint, restore_rng, rng_state, save_best, save_checkpoint, write_metrics
 from .data import SplitSpec, TrainData, split_fractions
 from .models import AffordanceModel, build_model, model_from_spec
 from .text import TEXT_MODES, texts_for_rows
@@ -295,15 +298,24 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
         restore_rng(state["rng"])
         log.info("resumed %s at step %d (epoch %d, batch %d)", ckpt_dir, step, epoch, in_epoch)
 
-    def save() -> None:
-        save_checkpoint(ckpt_dir, {
+    def payload() -> dict[str, Any]:
+        return {
             "config": asdict(cfg), "spec": model.spec(), "model": model.state_dict(), "optimizer": opt.state_dict(),
             "scaler": scaler.state_dict() if fp16 else {}, "step": step, "epoch": epoch, "in_epoch": in_epoch,
             "sums": dict(sums), "history": history, "rng": rng_state(),
             "encoding": {"a_max_frac": float(train_data.a_max_frac), "b_max_frac": float(train_data.b_max_frac)},
             "frame_size": frame_size,
-        })
+        }
+
+    def save() -> None:
+        save_checkpoint(ckpt_dir, payload())
         model.save_assets(ckpt_dir)
+
+    def best_so_far(val: dict[str, Any] | None) -> bool:
+        """This epoch's validation loss is below every earlier epoch's (NaN never is)."""
+        loss = float("nan") if not val else float(val.get("loss", float("nan")))
+        earlier = [float(h["val"]["loss"]) for h in history[:-1] if h.get("val")]
+        return math.isfinite(loss) and all(loss < e for e in earlier if math.isfinite(e))
 
     def stop_now() -> bool:
         return cfg.max_steps is not None and step >= cfg.max_steps
@@ -355,6 +367,8 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
         in_epoch = 0
         sums = {"loss": 0.0, "bce": 0.0, "mse": 0.0, "batches": 0}
         save()
+        if best_so_far(val):
+            save_best(ckpt_dir, {**payload(), "val": val})
         write_metrics(ckpt_dir, history)
         log.info("epoch %d/%d step %d: train loss %.4f%s", epoch, cfg.epochs, step, record["train"]["loss"],
                  "" if val is None else f", val loss {val['loss']:.4f} SIM {val['sim']} ADE {val['ade']}")
