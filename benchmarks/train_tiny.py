@@ -73,14 +73,18 @@ def _cli(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", *args], check=True)
 
 
-def trajectory_bounds(gold: Path) -> dict[str, float]:
+def gold_labels(gold: Path) -> dict:
+    labels, _ = convert_annotations(read_annotations(gold), ContactConfig(), FitConfig(), AnnotationConfig())
+    return labels
+
+
+def trajectory_bounds(labels: dict) -> dict[str, float]:
     """What a model can reach on ADE here (x100), from the gold curves of the validation clips.
     The synthetic generator draws the translation direction phi uniformly and the sense of a
     rotation by a coin flip (synth/sample.py), so neither shows in F_obs or in the text.
     `no_motion` predicts f(t) = f(0). `oracle_symmetric` knows the rotation's radius, lever
     direction and angle but not its sense, and no translation (its direction is uniform): it
     predicts the mean of the two senses' rotation terms, about the best without those coins."""
-    labels, _ = convert_annotations(read_annotations(gold), ContactConfig(), FitConfig(), AnnotationConfig())
     t = np.linspace(0.0, 1.0, EvalConfig().n_traj_points)
     still, sym = [], []
     for g in labels.values():
@@ -93,12 +97,11 @@ def trajectory_bounds(gold: Path) -> dict[str, float]:
             "ade_oracle_symmetric": round(100 * float(np.mean(sym)), 2)}
 
 
-def text_lookup_bound(run: Path, gold: Path, fr: dict) -> dict[str, float]:
+def text_lookup_bound(run: Path, labels: dict, fr: dict) -> dict[str, float]:
     """ADE (x100) of a lookup table on the text alone: each validation clip gets the mean
     normalised displacement curve f(t) - f(0) of the train-split pseudo-labels with the same
     narration (the train mean for an unseen narration). What a model reading only the text
     could reach with a perfect verb -> motion mapping and no image."""
-    labels, _ = convert_annotations(read_annotations(gold), ContactConfig(), FitConfig(), AnnotationConfig())
     t = np.linspace(0.0, 1.0, EvalConfig().n_traj_points)
     cols = ["clip_id", "video_id", "narration", "width", "height", *PARAM_COLUMNS]
     rows = read_tuples(run, columns=cols).to_pylist()
@@ -217,7 +220,8 @@ def main() -> None:
                 better = (a > b) if m in ("sim", "cc", "auc_judd") else (a < b)
                 verdict[f"{name}: {m} vs {ref}"] = {"model": a, "reference": b, "better": bool(better)}
     figures["beats_references"] = verdict
-    figures["trajectory_bounds_x100"] = {**trajectory_bounds(gold), **text_lookup_bound(run, gold, fr)}
+    labels = gold_labels(gold)
+    figures["trajectory_bounds_x100"] = {**trajectory_bounds(labels), **text_lookup_bound(run, labels, fr)}
     figures["all_figures_x100"] = {n: {m: None if v.mean is None else round(100 * v.mean, 2) for m, v in st.items()}
                                    for n, st in by.items()}
     (work / "summary.json").write_text(json.dumps(figures, indent=2) + "\n")

@@ -307,9 +307,11 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
             "frame_size": frame_size,
         }
 
-    def save() -> None:
-        save_checkpoint(ckpt_dir, payload())
+    def save() -> dict[str, Any]:
+        p = payload()
+        save_checkpoint(ckpt_dir, p)
         model.save_assets(ckpt_dir)
+        return p
 
     def best_so_far(val: dict[str, Any] | None) -> bool:
         """This epoch's validation loss is below every earlier epoch's (NaN never is)."""
@@ -366,9 +368,9 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
         epoch += 1
         in_epoch = 0
         sums = {"loss": 0.0, "bce": 0.0, "mse": 0.0, "batches": 0}
-        save()
+        saved = save()
         if best_so_far(val):
-            save_best(ckpt_dir, {**payload(), "val": val})
+            save_best(ckpt_dir, {**saved, "val": val})
         write_metrics(ckpt_dir, history)
         log.info("epoch %d/%d step %d: train loss %.4f%s", epoch, cfg.epochs, step, record["train"]["loss"],
                  "" if val is None else f", val loss {val['loss']:.4f} SIM {val['sim']} ADE {val['ade']}")

@@ -179,9 +179,12 @@ def _starts(t: np.ndarray, P: np.ndarray, cfg: FitConfig, rng: np.random.Generat
     return out
 
 
-def _full_points(q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """f(t) of the full model's vector q = (x0, y0, theta, a, psi, Bx, By). -> (T, 2)"""
-    return (_full_residual(q, t, np.zeros((t.shape[0], 2)))).reshape(2, -1).T
+def _params(q: np.ndarray) -> CurveParams:
+    """CurveParams of an optimiser vector: full (x0, y0, theta, a, psi, Bx, By) or translation
+    only (x0, y0, Bx, By)."""
+    x0, y0, th, a, psi, bx, by = q if len(q) == 7 else (q[0], q[1], 0.0, 0.0, 0.0, q[2], q[3])
+    return CurveParams(float(x0), float(y0), float(th), float(a), float(psi), float(np.hypot(bx, by)),
+                       float(np.arctan2(by, bx)))
 
 
 def _robust_rms(cost: float, n_res: int) -> float:
@@ -256,20 +259,13 @@ def fit_curve(
                 full = r
         assert full is not None
         tt = np.linspace(0.0, 1.0, 33)
-        q_tr = np.array([tr.x[0], tr.x[1], 0.0, 0.0, 0.0, tr.x[2], tr.x[3]])
-        apart = float(np.max(np.linalg.norm(_full_points(full.x, tt) - _full_points(q_tr, tt), axis=1)))
+        apart = float(np.max(np.linalg.norm(curve_points(_params(full.x), tt) - curve_points(_params(tr.x), tt),
+                                            axis=1)))
         if apart >= cfg.min_rotation_frac * diag and _rotation_pays(float(full.cost), float(tr.cost), full.fun,
                                                                     cfg.noise_floor_px):
             best_model, best_q, best_cost, best_status = "full", full.x, float(full.cost), int(full.status)
 
-    if best_model == "full":
-        x0, y0, th, a, psi, bx, by = best_q
-    else:
-        x0, y0, bx, by = best_q
-        th = a = psi = 0.0
-    b, phi = float(np.hypot(bx, by)), float(np.arctan2(by, bx))
-    raw = CurveParams(float(x0), float(y0), float(th), float(a), float(psi), b, phi)
-    params = canonical(raw)
+    params = canonical(_params(best_q))
     d = curve_points(params, t) - P  # (T, 2)
     rmse = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
     # status 0 = the evaluation budget ran out, which happens on flat valleys (a near its bound,
