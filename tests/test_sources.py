@@ -347,3 +347,33 @@ def test_local_missing_column(tmp_path):
     with pytest.raises(SourceError) as e:
         LocalSource(root).validate()
     assert "annotations.csv" in str(e.value) and "'t_inter'" in str(e.value)
+
+
+# ------------------------------------------------------------------------------ long fields
+
+
+LONG = 200_000  # over csv's default cap of 131,072 characters per field
+
+
+def test_local_reads_a_narration_longer_than_csvs_default_field_cap_whole(tmp_path):
+    long = "pick up the cup " + "and " * (LONG // 4)
+    root = local_root(tmp_path, [f'a,v,"{long}",0.0,1.0', "b,v,put cup,2.0,3.0",
+                                 'c,v,"two\nlines",4.0,5.0', "c,v,repeat,6.0,7.0"],
+                      header="clip_id,video_id,narration,t_obs,t_inter")
+    # the repeated id is on line 6 of the file: the quoted newline moves it down a line
+    with pytest.raises(SourceError, match=r"annotations.csv:6.*'c' repeats \(first at annotations.csv:4\)"):
+        LocalSource(root).validate()
+    root = local_root(tmp_path / "ok", [f'a,v,"{long}",0.0,1.0', "b,v,put cup,2.0,3.0"],
+                      header="clip_id,video_id,narration,t_obs,t_inter")
+    clips = {c.clip_id: c for c in LocalSource(root).clips()}
+    assert clips["a"].narration == long.strip() and len(clips["a"].narration) > LONG
+    assert clips["b"].context == (long.strip(),)
+
+
+def test_epic_reads_a_narration_longer_than_csvs_default_field_cap_whole(tmp_path):
+    root = epic_copy(tmp_path)
+    path = root / "EPIC_100_validation.csv"
+    long = "open door " + "slowly " * (LONG // 7)
+    path.write_text(path.read_text().replace(",open door,", f',"{long}",', 1))
+    clips = {c.clip_id: c for c in EpicSource(root, split="validation").clips()}
+    assert clips["P26_33_1"].narration == long.strip()

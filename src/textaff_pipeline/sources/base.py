@@ -16,6 +16,7 @@ SourceError, and returns the instance. Nothing here dispatches on names with if/
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import inspect
 import math
@@ -138,6 +139,33 @@ def sort_with_context(refs: Sequence[ClipRef], n_context: int = CONTEXT_LEN) -> 
         ctx = tuple(history[-n_context:]) if n_context > 0 else ()
         out.append(dataclasses.replace(ref, context=ctx))
         history.append(ref.narration)
+    return out
+
+
+# Narrations may be long: csv's default cap of 131,072 characters per field would refuse them.
+CSV_FIELD_LIMIT = 2**31 - 1
+
+
+def read_csv_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """Every record of a UTF-8 CSV (a BOM is dropped) as (line of its first physical line, fields).
+    Fields of any length are read whole (nothing is cut); a file that cannot be read or parsed is
+    a SourceError naming the file and the line."""
+    if csv.field_size_limit() < CSV_FIELD_LIMIT:
+        csv.field_size_limit(CSV_FIELD_LIMIT)  # process-wide; only ever raised
+    out: list[tuple[int, list[str]]] = []
+    line = 1
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f)
+            for fields in reader:
+                out.append((line, fields))
+                line = reader.line_num + 1
+    except OSError as e:
+        raise SourceError(f"{path}: cannot read ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise SourceError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except csv.Error as e:
+        raise SourceError(f"{path.name}:{line}: not valid CSV ({e})") from None
     return out
 
 

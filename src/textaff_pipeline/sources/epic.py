@@ -29,7 +29,6 @@ their frame numbers are round(t * frames_fps) + 1, not the video file's frame in
 from __future__ import annotations
 
 import ast
-import csv
 import logging
 import math
 import re
@@ -43,6 +42,7 @@ from .base import (
     check_times,
     check_unique,
     first_existing,
+    read_csv_rows,
     register_source,
     sort_with_context,
 )
@@ -121,17 +121,12 @@ def epic_frames_fps(video_id: str) -> float:
     return 50.0 if len(suffix) >= 3 else 60.0
 
 
-def _read_header(path: Path, required: tuple[str, ...]) -> tuple[list[str], list[list[str]]]:
-    try:
-        with path.open(newline="", encoding="utf-8-sig") as f:
-            rows = list(csv.reader(f))
-    except OSError as e:
-        raise SourceError(f"{path}: cannot read ({e.strerror or e})") from None
-    except UnicodeDecodeError as e:
-        raise SourceError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+def _read_header(path: Path, required: tuple[str, ...]) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """(header, [(line, fields), ...] of the records after it)."""
+    rows = read_csv_rows(path)
     if not rows:
         raise SourceError(f"{path}: empty file, expected a header row with {', '.join(required)}")
-    header = [h.strip() for h in rows[0]]
+    header = [h.strip() for h in rows[0][1]]
     for col in required:
         if col not in header:
             raise SourceError(f"{path}: missing column {col!r} (expected columns: {', '.join(required)})")
@@ -153,7 +148,7 @@ def read_epic_csv(path: Path) -> list[EpicAction]:
     header, rows = _read_header(path, EPIC_COLUMNS)
     pos = {c: header.index(c) for c in EPIC_COLUMNS}
     out: list[EpicAction] = []
-    for lineno, raw in enumerate(rows, start=2):
+    for lineno, raw in rows:
         if not raw or all(not c.strip() for c in raw):
             continue
         where = f"{path.name}:{lineno}"
@@ -203,7 +198,7 @@ def read_video_info(path: Path) -> dict[str, EpicVideoInfo]:
     header, rows = _read_header(path, VIDEO_INFO_COLUMNS)
     pos = {c: header.index(c) for c in VIDEO_INFO_COLUMNS}
     out: dict[str, EpicVideoInfo] = {}
-    for lineno, raw in enumerate(rows, start=2):
+    for lineno, raw in rows:
         if not raw or all(not c.strip() for c in raw):
             continue
         where = f"{path.name}:{lineno}"

@@ -11,7 +11,6 @@ Times are seconds. A frame folder has no rate of its own: give it with the `fps`
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
 from pathlib import Path
@@ -24,6 +23,7 @@ from .base import (
     check_times,
     check_unique,
     first_existing,
+    read_csv_rows,
     register_source,
     sort_with_context,
 )
@@ -32,6 +32,16 @@ log = logging.getLogger(__name__)
 
 REQUIRED = ("clip_id", "video_id", "narration", "t_obs", "t_inter")
 OPTIONAL = ("verb", "noun", "fps")
+
+
+def _as_dict(header: list[str], fields: list[str]) -> dict:
+    """A record as csv.DictReader gives it: missing fields None, extra ones under the key None."""
+    row: dict = dict(zip(header, fields))
+    for k in header[len(fields):]:
+        row.setdefault(k, None)
+    if len(fields) > len(header):
+        row[None] = fields[len(header):]
+    return row
 
 
 @register_source("local")
@@ -78,17 +88,12 @@ class LocalSource:
             self.frame_pattern.format(self.frame_base)
         except (ValueError, IndexError, KeyError):
             raise SourceError(f"local: option frame_pattern {self.frame_pattern!r} needs one integer field") from None
-        try:
-            with path.open(newline="", encoding="utf-8-sig") as f:
-                reader = csv.DictReader(f)
-                header = [h.strip() for h in (reader.fieldnames or [])]
-                for col in REQUIRED:
-                    if col not in header:
-                        raise SourceError(f"{path}: missing column {col!r} (required: {', '.join(REQUIRED)})")
-                reader.fieldnames = header
-                rows = [(i, r) for i, r in enumerate(reader, start=2)]
-        except OSError as e:
-            raise SourceError(f"{path}: cannot read ({e.strerror or e})") from None
+        records = read_csv_rows(path)
+        header = [h.strip() for h in records[0][1]] if records else []
+        for col in REQUIRED:
+            if col not in header:
+                raise SourceError(f"{path}: missing column {col!r} (required: {', '.join(REQUIRED)})")
+        rows = [(line, _as_dict(header, fields)) for line, fields in records[1:]]
         media: dict[str, tuple[Path, bool, bool]] = {}
         dets: dict[str, str | None] = {}
         refs: list[ClipRef] = []
