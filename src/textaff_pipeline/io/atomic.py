@@ -1,11 +1,14 @@
 """Atomic file writes: write to a temp name in the same folder, fsync, os.replace.
-A reader never sees a half-written file; a crash leaves at most a stray temp file."""
+A reader never sees a half-written file; a crash leaves at most a stray temp file.
+The file gets the mode a plain `open()` would give it (0666 less the umask), not mkstemp's 0600:
+colleagues on a shared filesystem read the dataset as their umask allows."""
 
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -23,6 +26,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, file_mode())  # after the writer: some writers replace the temp file
         with open(tmp_path, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp_path, path)
@@ -30,6 +34,29 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, without changing it where /proc says it (Linux); elsewhere set and
+    restored at once, under a lock."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode `open()` gives a new file: 0666 less the umask."""
+    return 0o666 & ~current_umask()
 
 
 def _fsync_dir(folder: Path) -> None:
