@@ -217,11 +217,11 @@ def run_unit(run_dir: str | Path, unit_name: str,
             if run_refs:  # a gpu pass whose clips all failed in the cpu pass loads no model
                 for st in chain:
                     st.setup(ctx)
-                for st in chain:
-                    st.prepare(run_refs)
         except Exception as e:
             log.error("unit %s: setup failed: %s", unit.name, e)
             raise UnitFailed(f"unit {unit.name}: setup failed: {type(e).__name__}: {e}") from e
+        if run_refs:
+            _prepare(chain, run_refs, unit.name)
 
         policy = read_debug_policy(layout)
         sampled = policy.sample([c for ids in read_manifest(layout).values() for c in ids], cfg.seed)
@@ -288,6 +288,17 @@ def run_unit(run_dir: str | Path, unit_name: str,
         })
         log.info("unit %s done: %d rows, %d errors, %.2fs", unit.name, len(rows), len(errors), elapsed)
     return UnitResult(unit.name, len(rows), len(errors), elapsed)
+
+
+def _prepare(chain: Sequence[Stage], refs: Sequence[ClipRef], unit: str) -> None:
+    """Each stage's optional batch step. Its failure is no failure of the unit: the stage's
+    process() then handles each clip alone, and a clip it cannot handle is that clip's error row."""
+    for st in chain:
+        try:
+            st.prepare(refs)
+        except Exception as e:
+            log.warning("unit %s: %s.prepare raised %s: %s; its clips are processed one by one\n%s", unit,
+                        st.name, type(e).__name__, e, traceback.format_exc())
 
 
 def _pass_chain(chain: list[Stage], up: UnitPass, saved: SavedUnit | None) -> list[Stage]:

@@ -238,10 +238,13 @@ class Embedder:
         self._load()
         return self._model is not None
 
-    def encode(self, texts: Sequence[str]) -> np.ndarray:  # (N, 384) unit rows
+    def encode(self, texts: Sequence[str]) -> np.ndarray:  # (N, D) unit rows; (0, D) for no texts
         self._load()
         if self._model is None:
             raise RuntimeError("embedding model not available")
+        if not texts:  # the model returns shape (0,) for an empty batch, which no matmul accepts
+            dim = self._model.get_sentence_embedding_dimension() or 0
+            return np.zeros((0, int(dim)), dtype=np.float32)
         emb = self._model.encode(list(texts), batch_size=64, normalize_embeddings=True, show_progress_bar=False,
                                  convert_to_numpy=True)
         return np.asarray(emb, dtype=np.float32)
@@ -360,6 +363,8 @@ class EmbeddingJudge:
 
     def nearest_actions(self, texts: Sequence[str]) -> list[tuple[str, str | None, float]]:
         """(interaction, tool, similarity) of the nearest prototype for each text."""
+        if not texts:
+            return []
         self._ready()
         assert self._proto is not None
         emb = self.embedder.encode(texts)  # (N, D)
@@ -369,6 +374,8 @@ class EmbeddingJudge:
 
     def tool_like(self, phrases: Sequence[str]) -> list[bool]:
         """Whether each noun phrase is nearer to the tool nouns than to contents and containers."""
+        if not phrases:
+            return []
         self._ready()
         assert self._tool_nouns is not None and self._other_nouns is not None
         emb = self.embedder.encode([f"a {p}" for p in phrases])
@@ -481,8 +488,21 @@ class OfflineClassifier:
                 decided.append(Classification.failed("offline", "classifier_error", f"{type(e).__name__}: {e}"))
         pending = [i for i, d in enumerate(decided) if isinstance(d, _Pending)]
         if pending:
-            self._resolve(decided, pending)
-        return [d for d in decided if isinstance(d, Classification)]
+            try:
+                self._resolve(decided, pending)
+            except Exception:  # the batch failed: resolve each alone, so only the clips at fault fail
+                log.exception("offline classification: the embedding batch failed; resolving clips one by one")
+                for i in pending:
+                    if isinstance(decided[i], _Pending):
+                        try:
+                            self._resolve(decided, [i])
+                        except Exception as e:
+                            log.exception("offline classification failed for %r", requests[i].narration)
+                            decided[i] = Classification.failed("offline", "classifier_error",
+                                                               f"{type(e).__name__}: {e}"[:500])
+        return [d if isinstance(d, Classification) else
+                Classification.failed("offline", "classifier_error", "the embedding judge left it undecided")
+                for d in decided]
 
     def _resolve(self, decided: list[Classification | _Pending], pending: list[int]) -> None:
         judge = self._judge if self.use_embedding else None

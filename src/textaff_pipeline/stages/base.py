@@ -33,7 +33,9 @@ class Stage(Protocol):
         """Load models, open files. A failure here fails the whole shard (it gets retried)."""
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
-        """Optional batch step before the clip loop (e.g. concurrent LLM calls into a cache)."""
+        """Optional batch step before the clip loop (e.g. concurrent LLM calls into a cache).
+        Must not fail for one clip's input; if it raises anyway, the unit goes on and process()
+        must handle each clip on its own."""
 
     def process(self, state: ClipState) -> ClipState:
         """Fill this stage's fields of `state`; raise ClipError to fail the clip."""

@@ -87,6 +87,29 @@ def request_for(ref: ClipRef) -> ClassifyRequest:
     return ClassifyRequest(ref.narration, tuple(ref.context))
 
 
+def _answers(backend: ClassifierBackend, requests: Sequence[ClassifyRequest]) -> list[Classification]:
+    answers = list(backend.classify_many(requests))
+    if len(answers) != len(requests) or not all(isinstance(a, Classification) for a in answers):
+        raise RuntimeError(f"classifier {backend.identity} gave {len(answers)} answers for {len(requests)} requests")
+    return answers
+
+
+def classify_each(backend: ClassifierBackend, requests: Sequence[ClassifyRequest]) -> list[Classification]:
+    """One Classification per request, whatever the backend does: when the batch raises (a
+    backend bug, one odd input), each request is asked alone, and one that still raises gets an
+    error answer ("classifier_error") — the other clips go on."""
+    if not requests:
+        return []
+    try:
+        return _answers(backend, requests)
+    except Exception as e:
+        if len(requests) == 1:
+            log.exception("classify failed for %r", requests[0].narration)
+            return [Classification.failed("classify", "classifier_error", f"{type(e).__name__}: {e}"[:500])]
+        log.exception("classify: the batch of %d failed; asking each clip alone", len(requests))
+    return [classify_each(backend, [r])[0] for r in requests]
+
+
 class ClassifyStage:
     name = "classify"
     version = "1"
@@ -104,7 +127,7 @@ class ClassifyStage:
         todo = [r for r in refs if r.clip_id not in self._results or not self._results[r.clip_id].ok]
         if not todo:
             return
-        answers = backend.classify_many([request_for(r) for r in todo])
+        answers = classify_each(backend, [request_for(r) for r in todo])
         for ref, ans in zip(todo, answers):
             self._results[ref.clip_id] = ans
         n_bad = sum(not a.ok for a in answers)
@@ -113,8 +136,8 @@ class ClassifyStage:
 
     def process(self, state: ClipState) -> ClipState:
         res = self._results.get(state.ref.clip_id)
-        if res is None:  # prepare() was not called for this clip
-            res = self._require().classify_many([request_for(state.ref)])[0]
+        if res is None:  # prepare() was not called for this clip (or it raised)
+            res = classify_each(self._require(), [request_for(state.ref)])[0]
             self._results[state.ref.clip_id] = res
         if not res.ok:
             raise ClipError("classify_failed", f"{res.error_type}: {res.message}")
@@ -148,7 +171,7 @@ def classify_refs(refs: Sequence[ClipRef], cfg: ClassifyConfig | RunConfig,
     backend = build_classifier(ccfg, run_dir)
     refs = sorted(refs, key=lambda r: r.clip_id)
     reqs = [request_for(r) for r in refs]
-    answers = backend.classify_many(reqs)
+    answers = classify_each(backend, reqs)
     rows = [{
         "clip_id": r.clip_id, "source": r.source, "video_id": r.video_id, "narration": r.narration,
         "context": list(r.context), "input_text": q.input_text, "interaction": a.interaction, "tool": a.tool,
