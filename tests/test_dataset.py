@@ -236,3 +236,30 @@ def test_duckdb_and_polars_read_the_shards(big_run):
     assert df["clip_id"].to_list() == [r["clip_id"] for r in want]
     assert df["traj_b"].to_list() == [r["traj_b"] for r in want]
     assert decode_heatmap(df["heatmap"][0]).shape == (256, 456)
+
+
+@pytest.mark.slow
+def test_the_readme_recipe_loads_a_run_whose_retry_pass_fixed_nothing(tmp_path):
+    """retry-failed on a clip that fails again writes a retry shard of 0 rows; `datasets` must
+    still load the done shards (it refused a 0-row row group: "BatchSize must be greater than 0")."""
+    import shutil
+
+    root = tmp_path / "local"
+    shutil.copytree(SAMPLE, root)
+    first = (root / "annotations.csv").read_text().splitlines()[1].split(",")[1]
+    (root / "videos" / f"{first}.mp4").write_bytes(os.urandom(4096))  # its clips fail in every attempt
+    out = tmp_path / "run"
+    textaff("build", root, "--source", "local", "--out", out, "--limit", "3", "--shard-size", "3", timeout=300)
+    textaff("retry-failed", out, timeout=300)
+    retry = [p for p in done_shards(out) if ".r" in p.name]
+    assert retry and pq.read_metadata(retry[0]).num_rows == 0
+    files = [str(p) for p in done_shards(out)]
+    env = {**os.environ, "HF_DATASETS_OFFLINE": "1", "HF_HUB_OFFLINE": "1", "HF_HOME": str(tmp_path / "hf"),
+           "HF_DATASETS_CACHE": str(tmp_path / "hf" / "datasets")}
+    proc = subprocess.run([sys.executable, "-c", HF_SCRIPT, json.dumps(files), str(tmp_path / "cache")],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    want = read_tuples(out, columns=["clip_id"]).column("clip_id").to_pylist()
+    assert want and sorted(got["clip_id"]) == sorted(want)
+    assert set(TUPLE_SCHEMA.names) <= set(got["columns"])

@@ -207,6 +207,11 @@ def errors_table(errors: Iterable[ErrorRecord]) -> pa.Table:
 
 
 def write_table(table: pa.Table, path: str | Path) -> None:
-    """Write a Parquet file atomically (temp name, fsync, rename)."""
+    """Write a Parquet file atomically (temp name, fsync, rename). A table without rows is
+    written as its schema and no row group (pyarrow would write one row group of 0 rows, which
+    readers that size their batches by the first row group, as `datasets` does, refuse)."""
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        if table.num_rows:
+            pq.write_table(table, tmp, compression="zstd")
+        else:
+            pq.ParquetWriter(tmp, table.schema, compression="zstd").close()
