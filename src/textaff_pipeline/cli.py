@@ -69,6 +69,9 @@ def build(
     times: Optional[str] = typer.Option(None, "--times", help="ego4d: start-end | critical."),
     pass_: str = typer.Option("all", "--pass", help="all (every stage) | cpu (the stages before the first "
                               "one that needs a GPU; saves their state) | gpu (the rest, from that state)."),
+    extend: bool = typer.Option(False, "--extend", help="Add the clips the source lists now that the run lacks "
+                                "(its clips are frozen at first launch) as new shards after the existing ones; "
+                                "finished shards stay as they are. Same config and source only."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Build (or resume) a run: only units without a done marker (for --pass cpu: without a cpu
@@ -76,7 +79,7 @@ def build(
     _setup_logging(verbose)
     from tqdm import tqdm
 
-    from .build import BuildSpec, RunMismatch, open_run
+    from .build import BuildSpec, ExtendRefused, RunMismatch, extend_run, new_source_clips, open_run
     from .config import ConfigError, load_config
     from .io.debug import DebugPolicy
     from .passes import PassError, check_pass_name, describe_pass, pending_for
@@ -107,6 +110,24 @@ def build(
         layout, chash, created = open_run(out, cfg, spec)
     except (RunMismatch, SourceError, KeyError, FileNotFoundError) as e:
         _fail(str(e).strip("'\""))
+    if extend and not created:
+        try:
+            ext = extend_run(layout, cfg, spec)
+        except (ExtendRefused, SourceError, KeyError) as e:
+            _fail(str(e).strip("'\""))
+        typer.echo(f"extended run {layout.root}: {ext.clips} new clip(s) in shard(s) "
+                   f"{ext.shards[0]:05d}..{ext.shards[-1]:05d}" if ext.clips else
+                   f"extend: the source lists no clip the run {layout.root} lacks")
+    elif not created:
+        try:
+            new = new_source_clips(layout, spec)
+        except (SourceError, KeyError) as e:  # resuming needs only the run folder
+            log.warning("could not re-read the source to look for new clips: %s", e)
+            new = []
+        if new:
+            typer.echo(f"note: the source now lists {len(new)} clip(s) this run does not have (its clips were "
+                       "frozen at first launch); rerun this command with --extend to add them as new shards",
+                       err=True)
     write_debug_policy(layout, policy)
     pending = pending_for(layout, cfg, chash, pass_)
     st = run_status(layout, chash)
