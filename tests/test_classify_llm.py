@@ -50,7 +50,8 @@ def ok(interaction: str, tool: str | None) -> tuple:
 
 class ScriptedServer:
     """Answers POST /v1/chat/completions. `script[narration]` is a list of actions used in turn
-    (the last repeats): ("answer", text) | ("status", code) | ("sleep", seconds, text)."""
+    (the last repeats): ("answer", text) | ("status", code) | ("sleep", seconds, text) |
+    ("raw", code, headers, body) | ("stream", n_bytes) (a 200 reply of n_bytes without a length)."""
 
     def __init__(self) -> None:
         self.script: dict[str, list[tuple]] = {}
@@ -59,12 +60,19 @@ class ScriptedServer:
         self.inflight = 0
         self.max_inflight = 0
         self.delay_s = 0.0
+        self.stream_cut = False  # a "stream" reply could not be written to the end
         self.lock = threading.Lock()
         server = self
 
         class Handler(BaseHTTPRequestHandler):
             def log_message(self, *a):  # keep test output quiet
                 pass
+
+            def do_GET(self):  # no chat completion is a GET; recorded to see what a client sends where
+                with server.lock:
+                    server.requests.append({"path": self.path, "auth": self.headers.get("Authorization"),
+                                            "body": None, "narration": None})
+                self.send_error(405)
 
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
@@ -86,10 +94,31 @@ class ScriptedServer:
                 try:
                     if server.delay_s:
                         time.sleep(server.delay_s)
-                    if self.path != "/v1/chat/completions":
+                    if not self.path.endswith("/chat/completions"):
                         self.send_error(404)
                         return
                     kind = action[0]
+                    if kind == "raw":
+                        self.send_response(action[1])
+                        for k, v in action[2].items():
+                            self.send_header(k, v)
+                        self.send_header("Content-Length", str(len(action[3])))
+                        self.end_headers()
+                        self.wfile.write(action[3])
+                        return
+                    if kind == "stream":
+                        self.send_response(200)
+                        self.send_header("Content-Type", "application/json")
+                        self.send_header("Connection", "close")
+                        self.end_headers()
+                        chunk = b" " * (1 << 20)
+                        try:
+                            for _ in range(action[1] // len(chunk)):
+                                self.wfile.write(chunk)
+                        except (BrokenPipeError, ConnectionResetError):
+                            server.stream_cut = True
+                        self.close_connection = True
+                        return
                     if kind == "status":
                         self.send_error(action[1])
                         return
@@ -434,3 +463,75 @@ def test_base_url_and_model_from_the_environment(server, monkeypatch):
 def test_chat_client_repr_hides_credentials_in_the_url():
     c = ChatClient("http://user:hunter2@127.0.0.1:9/v1", "m", SECRET, timeout_s=1, max_retries=0, backoff_s=0)
     assert "hunter2" not in repr(c) and SECRET not in repr(c)
+
+
+# ----------------------------------------------------------------------------------------------
+# redirects, reply size and the server's own error message (issue 15, item 4)
+
+
+@pytest.fixture()
+def other_server():
+    s = ScriptedServer()
+    s.thread.start()
+    yield s
+    s.httpd.shutdown()
+    s.httpd.server_close()
+
+
+def _redirect(code: int, location: str) -> tuple:
+    return ("raw", code, {"Location": location}, b"")
+
+
+@pytest.mark.parametrize("code", [301, 302, 303, 307, 308])
+def test_a_redirect_to_another_origin_never_gets_the_key(server, other_server, cfg, code):
+    target = other_server.url + "/chat/completions"
+    server.script["take cup"] = [_redirect(code, target)]
+    res = classify(cfg, "take cup")
+    assert other_server.count() == 0  # urllib followed a 302 as a GET, Authorization included
+    assert all(r["auth"] is None for r in other_server.requests)
+    assert res.error_type == "llm_redirect" and not res.ok
+    assert f"HTTP {code}" in res.message and server.url in res.message and target in res.message
+    assert server.count("take cup") == 1  # not retried
+    assert SECRET not in res.message
+
+
+def test_a_same_origin_307_is_followed_as_the_same_post(server, cfg):
+    server.script["wash knife"] = [_redirect(307, "/v2/chat/completions"), ok("tool", "sponge")]
+    res = classify(cfg, "wash knife")
+    assert (res.interaction, res.tool) == ("tool", "sponge")
+    assert [r["path"] for r in server.requests] == ["/v1/chat/completions", "/v2/chat/completions"]
+    assert all(r["auth"] == f"Bearer {SECRET}" for r in server.requests)
+    # a 302 to the same origin would become a GET without the body: an error, not a silent GET
+    server.script["dry cup"] = [_redirect(302, "/v2/chat/completions")]
+    assert classify(cfg, "dry cup").error_type == "llm_redirect"
+
+
+def test_a_reply_over_the_size_limit_is_not_read(server, cfg):
+    import tracemalloc
+
+    server.script["open tap"] = [("stream", 48 << 20)]  # no Content-Length: read until the limit
+    server.script["shut tap"] = [("raw", 200, {"Content-Type": "application/json"}, b" " * (3 << 20))]
+    tracemalloc.start()
+    try:
+        res = build_llm_classifier(replace(cfg, max_retries=3)).classify_many(
+            [ClassifyRequest("open tap"), ClassifyRequest("shut tap")])
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert [r.error_type for r in res] == ["llm_response_too_large"] * 2
+    assert server.count("open tap") == 1 and server.count("shut tap") == 1  # not retried
+    assert peak < 16 << 20  # the 48 MB reply was read to ~1 MiB, not into memory whole (the shut-tap body: 3 MiB)
+
+
+def test_an_http_error_row_carries_the_servers_own_message(server, cfg):
+    said = {"error": {"message": "The model `test-llm-7b` does not exist.", "type": "invalid_request_error"}}
+    server.script["take lid"] = [("raw", 400, {"Content-Type": "application/json"}, json.dumps(said).encode())]
+    res = classify(cfg, "take lid")
+    assert res.error_type == "llm_http_error"
+    assert res.message == f"HTTP 400 from {server.url}/chat/completions: The model `test-llm-7b` does not exist."
+    # a long message is bounded, one line, and never shows the key even when the server echoes it
+    long = f"invalid key {SECRET}\n" + "x" * 5000
+    server.script["take pot"] = [("raw", 401, {"Content-Type": "text/plain"}, long.encode())]
+    res = classify(cfg, "take pot")
+    assert res.message.startswith(f"HTTP 401 from {server.url}/chat/completions: invalid key <key> xxx")
+    assert SECRET not in res.message and "\n" not in res.message and len(res.message) < 450
