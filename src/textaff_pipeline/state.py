@@ -255,9 +255,22 @@ def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Tab
     return t.sort_by("clip_id")
 
 
-def read_errors(run_dir: str | Path) -> pa.Table:
+def read_errors(run_dir: str | Path, history: bool = False) -> pa.Table:
+    """The error rows of a run's done units, sorted by (clip_id, attempt). By default each clip's
+    latest status only: the error of a clip whose latest attempt failed, nothing for a clip a
+    retry pass recovered. `history=True`: the error rows of every attempt."""
     layout = RunLayout(Path(run_dir))
-    tables = [pq.read_table(layout.errors(unit)) for unit in done_units(layout)]
+    units = done_units(layout)
+    tables = [pq.read_table(layout.errors(unit)) for unit in units]
     if not tables:
         return ERROR_SCHEMA.empty_table()
-    return pa.concat_tables(tables).sort_by("clip_id")
+    if not history:
+        attempts = [Unit.parse(unit).attempt for unit in units]
+        latest: dict[str, int] = {}  # clip -> its latest done attempt, ok or failed
+        for unit, a, errs in zip(units, attempts, tables):
+            ok = pq.read_table(layout.shard(unit), columns=["clip_id"]).column("clip_id").to_pylist()
+            for cid in ok + errs.column("clip_id").to_pylist():
+                latest[cid] = max(latest.get(cid, a), a)
+        tables = [t.filter(pa.array([latest[c] == a for c in t.column("clip_id").to_pylist()], pa.bool_()))
+                  for t, a in zip(tables, attempts)]
+    return pa.concat_tables(tables).sort_by([("clip_id", "ascending"), ("attempt", "ascending")])
