@@ -399,3 +399,58 @@ def test_a_clip_whose_video_cannot_be_read_can_only_be_skipped(catalog, truth, t
     assert r.status_code == 201 and r.get_json()["next"] is None
     assert isinstance(read_entries(tmp_path / "gold.jsonl")[0], Skip)
     broken.close()
+
+
+# ----------------------------------------------------------------------------- the real server
+
+
+def _post_raw(port: int, body: bytes, chunked: bool) -> tuple[int, dict]:
+    """POST /api/preview to the real Werkzeug server, with a Content-Length or chunked."""
+    import http.client
+
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=60)
+    try:
+        if chunked:
+            c.putrequest("POST", "/api/preview")
+            c.putheader("Content-Type", "application/json")
+            c.putheader("Transfer-Encoding", "chunked")
+            c.endheaders()
+            for i in range(0, len(body), 4096):
+                part = body[i:i + 4096]
+                c.send(b"%x\r\n%s\r\n" % (len(part), part))
+            c.send(b"0\r\n\r\n")
+        else:
+            c.request("POST", "/api/preview", body=body, headers={"Content-Type": "application/json"})
+        r = c.getresponse()
+        return r.status, json.loads(r.read() or b"{}")
+    finally:
+        c.close()
+
+
+def test_the_server_refuses_deep_json_and_chunked_bodies_over_the_limit_with_4xx(catalog, truth, tmp_path):
+    from textaff_pipeline.annotate.serve import serve_in_thread
+
+    path = tmp_path / "gold.jsonl"
+    limit = 64 * 1024
+    app = create_app(catalog, AnnotationStore(path, "a1"), settings=AppSettings(max_request_bytes=limit))
+    server, thread = serve_in_thread(app)
+    try:
+        port = server.server_port
+        deep = b"[" * 30000 + b"]" * 30000  # under the limit, deeper than Python's json can go
+        for chunked in (False, True):
+            status, doc = _post_raw(port, deep, chunked)
+            assert status == 400 and "nested too deep" in doc["error"], (chunked, status, doc)
+        good = true_submission(truth[catalog.ids[0]])
+        exact = json.dumps({**good, "pad": ""}).encode()
+        exact = json.dumps({**good, "pad": "x" * (limit - len(exact))}).encode()
+        assert len(exact) == limit
+        for chunked in (False, True):
+            status, doc = _post_raw(port, exact, chunked)
+            assert status == 200 and doc["clip_id"] == good["clip_id"], (chunked, status, doc)
+            over = exact[:-1] + b' }'  # one byte more: still JSON, over the limit
+            status, doc = _post_raw(port, over, chunked)
+            assert status == 413 and f"at most {limit} bytes" in doc["error"], (chunked, status, doc)
+    finally:
+        server.shutdown()
+        thread.join(timeout=30)
+    assert not path.exists()

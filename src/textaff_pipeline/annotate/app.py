@@ -17,7 +17,8 @@ contact / fit settings (a run's own, as `textaff eval` uses them), so the page s
 be scored; a record that cannot be converted is refused (422) instead of saved.
 
 Refusals are JSON `{"error": message}`: 400 (malformed or invalid: points outside the image,
-wrong counts), 404 (unknown clip id, or a clip of another shard), 413 (request too large), 415
+wrong counts, JSON nested too deep to parse), 404 (unknown clip id, or a clip of another shard), 413
+(request too large, with a Content-Length or chunked), 415
 (not JSON), 422 (cannot be converted, or the clip's video cannot be decoded). Served on loopback,
 requests naming another Host are refused (400), which also stops DNS-rebinding pages; a page of
 another origin cannot send JSON here without a CORS preflight the app never answers.
@@ -26,6 +27,7 @@ another origin cannot send JSON here without a CORS preflight the app never answ
 from __future__ import annotations
 
 import base64
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,7 +105,7 @@ def create_app(catalog: ClipCatalog, store: AnnotationStore, *, shard: ShardSpec
     jpeg_cache: dict[tuple[str, str], bytes] = {}
 
     app = Flask(__name__, static_folder=str(STATIC_DIR), static_url_path="/static")
-    app.config["MAX_CONTENT_LENGTH"] = int(settings.max_request_bytes)
+    app.config["MAX_CONTENT_LENGTH"] = int(settings.max_request_bytes) + 1  # one over: read_body tells a body that reaches it
     app.json.sort_keys = False  # type: ignore[attr-defined]  # keep the record's key order
     if settings.loopback_only:
         app.config["TRUSTED_HOSTS"] = list(LOOPBACK_HOSTS)
@@ -127,7 +129,24 @@ def create_app(catalog: ClipCatalog, store: AnnotationStore, *, shard: ShardSpec
     def json_body() -> dict[str, Any]:
         if not request.is_json:
             raise RequestError(415, "send the request as application/json")
-        return require_object(request.get_json(silent=True))
+        return require_object(parse_json(read_body()))
+
+    def read_body() -> bytes:
+        """The body, refused (413) over max_request_bytes. A Content-Length over it Werkzeug refuses
+        (MAX_CONTENT_LENGTH is one byte more); a chunked body has none, and Werkzeug's stream
+        stops at MAX_CONTENT_LENGTH without a word, so a body that reaches it is refused here."""
+        data = request.get_data(cache=True)
+        if len(data) > settings.max_request_bytes:
+            raise RequestError(413, f"request too large: at most {settings.max_request_bytes} bytes")
+        return data
+
+    def parse_json(data: bytes) -> Any:
+        try:
+            return json.loads(data)
+        except RecursionError:
+            raise RequestError(400, "the request body is JSON nested too deep") from None
+        except ValueError:  # not JSON, or not UTF-8
+            return None
 
     def submission(payload: dict[str, Any]) -> Annotation:
         cid = known(require_clip_id(payload))
