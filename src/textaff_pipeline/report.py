@@ -9,7 +9,7 @@ Sections:
 - clips by stage (reached / failed there) and by error type, and time per stage (stats/*.json);
 - distributions of the quality figures of the tuples;
 - a grid of every tuple (heatmap and fitted curve over F_obs) that sorts by any quality
-  figure and can show only the doubtful labels (DoubtRules);
+  figure and can show only the doubtful labels (the rows' `doubt:` flags, quality.py);
 - the failed clips with their stage, error type and message, linked to their debug folder.
 
 Everything is read from the run folder (state.read_tuples, state.latest_outcomes, clips.parquet,
@@ -40,6 +40,7 @@ from .io.atomic import write_bytes, write_text
 from .io.debug import fitted_curve, NUMBERS_FILE
 from .io.layout import RunLayout
 from .io.parquet import decode_heatmap, decode_image
+from .quality import DOUBT_RULES, DoubtRules, with_doubt_flags
 from .state import done_units, latest_outcomes, read_tuples, run_status
 
 log = logging.getLogger(__name__)
@@ -85,36 +86,6 @@ FIGURES: tuple[QualityFigure, ...] = (
     QualityFigure("loglik", "gmm_loglik", "GMM mean log-likelihood"),
     QualityFigure("length", "traj_length", "trajectory length", "px"),
 )
-
-
-@dataclass(frozen=True)
-class DoubtRules:
-    """When a label is shown as doubtful (each rule that fires is listed on its card)."""
-
-    max_fit_rmse_px: float = 2.0
-    max_hom_reproj_px: float = 1.0
-    min_hom_inliers: int = 50
-    min_track_valid: float = 0.8
-    max_hom_skipped: int = 0
-
-    def reasons(self, f: dict[str, float], flags: Sequence[str]) -> list[str]:
-        out = []
-
-        def bad(key: str, cond: bool, text: str) -> None:
-            v = f.get(key)
-            if v is not None and math.isfinite(v) and cond:
-                out.append(text)
-
-        bad("traj_rmse", f.get("traj_rmse", 0) > self.max_fit_rmse_px, f"fit rmse > {self.max_fit_rmse_px:g} px")
-        bad("hom_reproj_px", f.get("hom_reproj_px", 0) > self.max_hom_reproj_px,
-            f"homography rmse > {self.max_hom_reproj_px:g} px")
-        bad("hom_min_inliers", f.get("hom_min_inliers", 1e9) < self.min_hom_inliers,
-            f"a link has < {self.min_hom_inliers} inliers")
-        bad("track_valid", f.get("track_valid", 1) < self.min_track_valid,
-            f"tracked in < {self.min_track_valid:.0%} of frames")
-        bad("hom_skipped", f.get("hom_skipped", 0) > self.max_hom_skipped, "chain bridged over frames")
-        out += [f"flag: {x}" for x in flags]
-        return out
 
 
 @dataclass
@@ -232,7 +203,13 @@ def _debug_link(layout: RunLayout, clip_id: str) -> str | None:
     return None
 
 
-def collect(run_dir: str | Path, rules: DoubtRules = DoubtRules(), max_cards: int = MAX_CARDS,
+def doubts_of(row: dict[str, Any], rules: DoubtRules = DOUBT_RULES) -> list[str]:
+    """A row's doubtful marks in words: its `flags` (written with quality.doubt_flags); rows written
+    before the flags carried them get them from the same rules."""
+    return [rules.text(x) for x in with_doubt_flags(row.get("flags") or [], row, rules)]
+
+
+def collect(run_dir: str | Path, rules: DoubtRules = DOUBT_RULES, max_cards: int = MAX_CARDS,
             seed: int = 0) -> ReportData:
     """Read the run folder into the page's data (no image bytes: see _write_thumbs)."""
     layout = RunLayout(Path(run_dir))
@@ -266,7 +243,7 @@ def collect(run_dir: str | Path, rules: DoubtRules = DoubtRules(), max_cards: in
         verb = row.get("verb") or (row.get("narration") or "").split(" ")[0] or "(none)"
         data.tuples.append(TupleEntry(row["clip_id"], row.get("narration") or "", verb, row.get("noun"),
                                       row.get("interaction"), row.get("tool"), f,
-                                      rules.reasons(f, row.get("flags") or []), None,
+                                      doubts_of(row, rules), None,
                                       _debug_link(layout, row["clip_id"])))
     data.shown = select_cards(data.tuples, max_cards, seed)
     return data
@@ -672,7 +649,7 @@ def render_html(data: ReportData) -> str:
         f'<main>{body}</main><script>{_JS}</script></body></html>\n')
 
 
-def build_report(run_dir: str | Path, rules: DoubtRules = DoubtRules(), max_cards: int = MAX_CARDS) -> Path:
+def build_report(run_dir: str | Path, rules: DoubtRules = DOUBT_RULES, max_cards: int = MAX_CARDS) -> Path:
     """Write `<run_dir>/report/index.html` and its thumbnails. -> the HTML file's path"""
     data = collect(run_dir, rules, max_cards)
     out_dir = data.run_dir / REPORT_DIR

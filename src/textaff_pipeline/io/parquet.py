@@ -16,6 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import SCHEMA_VERSION
+from ..quality import with_doubt_flags
 from ..types import Box, ClipState, ErrorRecord
 from .atomic import atomic_path
 
@@ -142,7 +143,7 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
     if state.heatmap is None or p is None or state.trajectory is None:
         raise ValueError(f"clip {ref.clip_id}: row_from_state called before the labels were computed")
     w, h = state.image_size
-    return {
+    row = {
         "clip_id": ref.clip_id,
         "source": ref.source,
         "video_id": ref.video_id,
@@ -187,6 +188,8 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
         "detect_source": q.get("detect_source"),
         "schema_version": SCHEMA_VERSION,
     }
+    row["flags"] = with_doubt_flags(row["flags"], row)  # quality.py: the report's doubtful marks
+    return row
 
 
 def tuples_table(rows: Sequence[dict[str, Any]]) -> pa.Table:

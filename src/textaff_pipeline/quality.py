@@ -1,0 +1,84 @@
+"""When a tuple's label is doubtful: one rule set, applied when the row is written (its marks go
+into the row's `flags` as `doubt:<rule>`, so they can be filtered from the data) and read back by
+the report (report.py shows the same marks, in words).
+
+    rows = read_tuples(run)                     # keep only the rows no rule doubts:
+    ok = [r for r in rows.to_pylist() if not any(f.startswith("doubt:") for f in r["flags"])]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+DOUBT_PREFIX = "doubt:"
+
+
+@dataclass(frozen=True)
+class DoubtRules:
+    """The thresholds; each rule that fires gives one flag `doubt:<rule>`."""
+
+    max_fit_rmse_px: float = 2.0
+    max_hom_reproj_px: float = 1.0
+    min_hom_inliers: int = 50
+    min_track_valid: float = 0.8
+    max_hom_skipped: int = 0
+
+    def flags(self, f: Mapping[str, float]) -> list[str]:
+        """`doubt:<rule>` for each rule its figures break (a missing or NaN figure breaks none)."""
+        tests = (
+            ("fit_rmse", "traj_rmse", lambda v: v > self.max_fit_rmse_px),
+            ("hom_reproj", "hom_reproj_px", lambda v: v > self.max_hom_reproj_px),
+            ("hom_inliers", "hom_min_inliers", lambda v: v < self.min_hom_inliers),
+            ("track_valid", "track_valid", lambda v: v < self.min_track_valid),
+            ("hom_skipped", "hom_skipped", lambda v: v > self.max_hom_skipped),
+        )
+        out = []
+        for rule, key, bad in tests:
+            v = f.get(key)
+            if v is not None and math.isfinite(v) and bad(v):
+                out.append(DOUBT_PREFIX + rule)
+        return out
+
+    def text(self, flag: str) -> str:
+        """A flag in words, as the report shows it."""
+        words = {
+            "fit_rmse": f"fit rmse > {self.max_fit_rmse_px:g} px",
+            "hom_reproj": f"homography rmse > {self.max_hom_reproj_px:g} px",
+            "hom_inliers": f"a link has < {self.min_hom_inliers} inliers",
+            "track_valid": f"tracked in < {self.min_track_valid:.0%} of frames",
+            "hom_skipped": "chain bridged over frames",
+        }
+        if flag.startswith(DOUBT_PREFIX) and flag[len(DOUBT_PREFIX):] in words:
+            return words[flag[len(DOUBT_PREFIX):]]
+        return f"flag: {flag}"
+
+
+DOUBT_RULES = DoubtRules()  # the rules rows are written with
+
+
+def _num(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def doubt_figures(row: Mapping[str, Any]) -> dict[str, float]:
+    """The figures the rules read, from a tuple row (hom_min_inliers: the fewest inliers of a link)."""
+    f = {k: _num(row.get(k)) for k in ("traj_rmse", "hom_reproj_px", "track_valid", "hom_skipped")}
+    inl = row.get("hom_inliers") or []
+    f["hom_min_inliers"] = float(min(inl)) if len(inl) else float("nan")
+    return f
+
+
+def doubt_flags(row: Mapping[str, Any], rules: DoubtRules = DOUBT_RULES) -> list[str]:
+    """The `doubt:` flags of a tuple row."""
+    return rules.flags(doubt_figures(row))
+
+
+def with_doubt_flags(flags: Sequence[str], row: Mapping[str, Any], rules: DoubtRules = DOUBT_RULES) -> list[str]:
+    """`flags` plus the row's doubt flags not in it yet, in order."""
+    out = [str(x) for x in flags]
+    return out + [x for x in doubt_flags(row, rules) if x not in out]
