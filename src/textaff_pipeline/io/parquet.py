@@ -3,6 +3,13 @@
 Coordinates are pixels of the stored F_obs image (x right, y down); `trajectory_t` runs 0..1
 over the tracking window; angles are radians. `image` is JPEG bytes of F_obs (RGB), `heatmap`
 8-bit single-channel PNG bytes of the same size (0..255 = 0..1).
+
+`frame_obs` / `frame_inter` are the frame numbers of the media the clip was decoded from: for a
+video file, 0-based indices at the container's rate (frame k is at k / fps seconds); for a folder
+of frame files, the file's own number (EPIC's `frame_0000000001.jpg` is frame 1, the CSV's
+start_frame numbering). So for an EPIC clip decoded from the MP4, frame_obs is 0-based at the
+video's rate, not EPIC's 1-based frame number (which counts 50 / 60 fps extracted frames):
+compare through `t_obs` / `t_inter` (seconds) instead.
 """
 
 from __future__ import annotations
