@@ -132,7 +132,7 @@ _REGISTRIES: dict[str, Registry[Any]] = {}
 # the modules (in this package) whose import registers the built-in backends of each kind;
 # importing them is cheap: heavy libraries are imported only when a backend is built
 PROVIDERS: dict[str, tuple[str, ...]] = {
-    "detector": ("doh", "offline_detector"),
+    "detector": ("doh", "offline_detector", "hand_detector"),
     "segmenter": ("segment",),
     "tracker": ("tracker",),
     "detections_format": ("detections_formats",),

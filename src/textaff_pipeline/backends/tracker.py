@@ -62,14 +62,16 @@ class LKTracker:
         return missing_package("textaff_pipeline.vision.track", "the offline tracker module is missing "
                                                                 "from this textaff install")
 
-    def track(self, frames: Sequence[np.ndarray], queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """frames: T x (H, W, 3) uint8 RGB; queries (N, 2) in frames[0]
+    def track(self, frames: Sequence[np.ndarray], queries: np.ndarray,
+              guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """frames: T x (H, W, 3) uint8 RGB; queries (N, 2) in frames[0]; guess (T, N, 2) or
+        None: a prediction of every point in every frame, NaN where unknown (vision.track.track_lk)
         -> (tracks (T, N, 2) float64, visible (T, N) bool)."""
         from ..vision.track import track_lk
 
         q = _check_queries(frames, queries)
         grays = [_to_gray(f) for f in frames]  # T x (H, W) uint8
-        tracks, visible = track_lk(grays, q, self.cfg)
+        tracks, visible = track_lk(grays, q, self.cfg, guess)
         tracks = np.asarray(tracks, dtype=np.float64)
         visible = np.asarray(visible, dtype=bool)
         if tracks.shape != (len(frames), len(q), 2) or visible.shape != (len(frames), len(q)):

@@ -3,11 +3,14 @@
 Backends (config `detect.backend`):
 - "file": the source's detections file for the video (local JSONL, EPIC pickles), scaled from
   the video's native pixels to the sampled frame size;
+- "hands": backends/hand_detector.py on the clip's sampled frames (a pretrained hand model's
+  21 landmarks, the object by the motion it shares with the hand);
 - "offline": backends/offline_detector.py on the clip's sampled frames (hands by colour and
   motion, the object by the motion the camera does not explain; no model, no file);
 - any other registered detector backend (e.g. "doh"), built from this config section and run
   on the clip's sampled frames;
-- "auto": "file" when the source has a detections file for the video, else "offline".
+- "auto": "file" when the source has a detections file for the video, else "hands" when the
+  hand model is installed, else "offline".
 """
 
 from __future__ import annotations
@@ -16,13 +19,20 @@ from typing import Any, Mapping, Sequence
 
 from ..backends.detections_formats import load_detections
 from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
-from ..backends.registry import BackendUnavailable, UnknownBackend, create_from_config
+from ..backends.registry import (
+    BackendUnavailable,
+    UnknownBackend,
+    create_from_config,
+    options_from_config,
+    registry,
+)
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
 from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
 FILE = "file"
-AUTO_FALLBACK = "offline"  # what "auto" runs for a video without a detections file
+AUTO_RAW = ("hands", "offline")  # what "auto" runs for a video without a detections file: the
+# first that can run here (the hand model when it is installed, else the colour detector)
 
 
 class DetectStage:
@@ -34,14 +44,22 @@ class DetectStage:
         self._video: str | None = None
         self._dets: Mapping[int, FrameDetections] = {}
         self._detectors: dict[str, Any] = {}  # backend name -> built detector (built once)
+        self._auto_raw: str | None = None  # what "auto" runs on raw video here
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
 
     def _backend(self, ref: ClipRef) -> str:
         if self.cfg.backend == "auto":
-            return FILE if ref.detections_path is not None else AUTO_FALLBACK
+            return FILE if ref.detections_path is not None else self._raw_backend()
         return self.cfg.backend
+
+    def _raw_backend(self) -> str:
+        if self._auto_raw is None:
+            reg = registry("detector")
+            self._auto_raw = next((n for n in AUTO_RAW if reg.check(n, **options_from_config(
+                "detector", n, self.cfg)) is None), AUTO_RAW[-1])
+        return self._auto_raw
 
     def _detector(self, name: str) -> Any:
         if name not in self._detectors:

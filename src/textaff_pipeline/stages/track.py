@@ -3,33 +3,95 @@ F_obs with the homography chain.
 
 Points are tracked on the manipulated object (its box in F_inter: the object moves rigidly
 with the hand), and the contact point's own motion is recovered by a per-frame similarity fit
-applied to the contact centroid (DESIGN.md: the median of tracked features drifts under
-rotation). Backends (`track.backend`, backends/tracker.py): "lk" (offline pyramidal
+applied to the contact centroid (docs/architecture.md: the median of tracked features drifts
+under rotation). Backends (`track.backend`, backends/tracker.py): "lk" (offline pyramidal
 Lucas-Kanade with a forward-backward check) or "cotracker" (a local CoTracker checkpoint).
+
+With a hand model's landmarks (detector "hands"), the hand that holds the object guides the
+tracking (`track.hand_guide`): its similarity from F_inter to each window frame (palm and
+finger roots, vision.handpose.similarity_between) predicts where every object point went, the
+tracker starts from that prediction (20-30 px a frame, motion blur and fingers over the object
+defeat unguided LK), and a frame where too few object points survive takes the contact point
+from the hand's motion alone (counted in `track_from_hand`). Where both exist and disagree by
+more than `track.hand_disagree_frac` x the hand's scale, the row is flagged `track_hand_disagree`;
+a window with the contact point placed from the hand alone in most frames is flagged
+`track_hand_only`.
 """
 
 from __future__ import annotations
 
+import inspect
 from typing import Sequence
 
 import numpy as np
 
-from ..types import ClipError, ClipRef, ClipState
-from ..vision.homography import project_points
 from ..backends.registry import create_from_config
+from ..types import ClipError, ClipRef, ClipState, Hand
+from ..vision.handpose import apply_similarity, hand_scale, similarity_between
+from ..vision.homography import project_points
 from ..vision.masks import box_region
 from ..vision.track import contact_point_motion, select_track_points
 from .base import StageContext
 
 
+def interacting_hand(state: ClipState) -> Hand | None:
+    """The detected Hand in F_inter whose box is the interacting one (None if not found)."""
+    if state.hand_box is None or not state.detections:
+        return None
+    for h in state.detections[state.i_inter].hands:
+        if h.box == state.hand_box:
+            return h
+    return None
+
+
+def hand_motions(state: ClipState, hand: Hand, ti: int, te: int) -> list[np.ndarray | None]:
+    """The interacting hand's similarity (2, 3) from F_inter to each frame ti..te (None where
+    the hand was not found): the same side's hand nearest the last pose found."""
+    lm0 = hand.landmark_array()
+    assert lm0 is not None
+    out: list[np.ndarray | None] = []
+    last = lm0
+    for k in range(ti, te + 1):
+        best, best_d = None, np.inf
+        for h in state.detections[k].hands:
+            lm = h.landmark_array()
+            if lm is None or h.side != hand.side:
+                continue
+            d = float(np.linalg.norm(lm - last, axis=1).mean())
+            if d < best_d:
+                best, best_d = lm, d
+        if best is None or best_d > 3.0 * hand_scale(last):
+            out.append(None)
+            continue
+        last = best
+        out.append(np.eye(2, 3) if k == ti else similarity_between(lm0, best))
+    return out
+
+
+def _follows(tracks: np.ndarray, visible: np.ndarray, guess: np.ndarray, tol_px: float) -> np.ndarray:
+    """(N,) bool: points whose track stays within tol_px of the hand's prediction (median over
+    the frames after the first where both exist). tracks, guess (T, N, 2); visible (T, N)."""
+    d = np.linalg.norm(tracks - guess, axis=2)  # (T, N)
+    ok = visible & np.isfinite(d)
+    ok[0] = False
+    d = np.where(ok, d, np.nan)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(d, axis=0) if ok.any() else np.full(d.shape[1], np.nan)
+    return np.isfinite(med) & (med <= tol_px)
+
+
 class TrackStage:
     name = "track"
-    version = "1"
+    version = "2"
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.track
         self.window = ctx.config.frames.track_seconds
         self.tracker = create_from_config("tracker", self.cfg)
+        try:
+            self._takes_guess = "guess" in inspect.signature(self.tracker.track).parameters
+        except (TypeError, ValueError):
+            self._takes_guess = False
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -38,17 +100,28 @@ class TrackStage:
         cfg = self.cfg
         ti, te = state.i_inter, state.i_end
         grays = state.grays[ti:te + 1]  # T x (H, W)
+        T = len(grays)
         assert state.object_box is not None
         support = box_region(grays[0].shape, state.object_box)
         pts0 = select_track_points(grays[0], support, cfg.max_points)  # (N, 2)
         if len(pts0) < cfg.min_points:
             raise ClipError("track_failed", f"only {len(pts0)} trackable points on the object")
-        tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0)  # (T, N, 2), (T, N)
+        hand = interacting_hand(state) if cfg.hand_guide else None
+        motions = hand_motions(state, hand, ti, te) if hand is not None and hand.landmarks is not None else None
+        guess = None
+        if motions is not None:
+            guess = np.full((T, len(pts0), 2), np.nan)  # (T, N, 2) predicted, frame j's pixels
+            for j, S in enumerate(motions):
+                if S is not None:
+                    guess[j] = apply_similarity(S, pts0)
+        if guess is not None and self._takes_guess:
+            tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0, guess=guess)
+        else:
+            tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0)  # (T, N, 2), (T, N)
         state.track_inter = tracks
         # Work in F_obs, where the background stands still and the object moves rigidly in the
         # plane (a similarity explains it exactly). Tracks that stay put there are background the
         # object box also covers; they are left out when enough tracks move.
-        T = len(grays)
         tr_obs = np.full(tracks.shape, np.nan)  # (T, N, 2) pixels of F_obs
         for j in range(T):
             if ti + j in state.H_to_obs:
@@ -56,17 +129,43 @@ class TrackStage:
         vis_obs = visible & np.isfinite(tr_obs).all(axis=2)  # (T, N)
         disp = np.where(vis_obs, np.linalg.norm(tr_obs - tr_obs[:1], axis=2), 0.0)  # (T, N)
         moving = np.nan_to_num(disp).max(axis=0) > cfg.static_px  # (N,)
+        if guess is not None:
+            # with a hand to follow, the object's points are those that went where the hand took
+            # them (background the box also covers, and points the fingers dragged, did not)
+            moving &= _follows(tracks, visible, guess, cfg.hand_disagree_frac * hand_scale(hand.landmark_array()))
         keep = moving if int(moving.sum()) >= cfg.min_points else np.ones_like(moving)
         anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,) in F_inter
         anchor_obs = project_points(state.H_to_obs[ti], anchor[None])[0]  # (2,) in F_obs
         cp, valid = contact_point_motion(tr_obs[:, keep], vis_obs[:, keep], anchor_obs)  # (T, 2), (T,)
+        flags = list(state.quality.get("flags", []))
+        from_hand = 0
+        if motions is not None:
+            by_hand = np.full((T, 2), np.nan)  # (T, 2) the anchor carried by the hand, in F_obs
+            for j, S in enumerate(motions):
+                if S is not None and ti + j in state.H_to_obs:
+                    by_hand[j] = project_points(state.H_to_obs[ti + j], apply_similarity(S, anchor[None]))[0]
+            both = valid & np.isfinite(by_hand).all(axis=1)
+            scale = hand_scale(hand.landmark_array())
+            if both[1:].any():
+                gap = float(np.median(np.linalg.norm(cp[both] - by_hand[both], axis=1)))
+                state.quality["track_hand_px"] = gap
+                if gap > cfg.hand_disagree_frac * scale:
+                    flags.append("track_hand_disagree")
+            fill = ~valid & np.isfinite(by_hand).all(axis=1)
+            cp[fill], valid = by_hand[fill], valid | fill
+            from_hand = int(fill.sum())
+            if from_hand > (T - 1) / 2:
+                flags.append("track_hand_only")
         out = cp[valid]
         ts = [(state.frame_times[ti + j] - state.ref.t_inter) / self.window for j in range(T) if valid[j]]
         state.quality["track_moving"] = int(moving.sum())
         state.quality["track_points"] = int(len(pts0))
-        state.quality["track_valid"] = float(len(out) / max(1, len(grays)))
+        state.quality["track_valid"] = float(len(out) / max(1, T))
+        state.quality["track_from_hand"] = from_hand
+        if flags:
+            state.quality["flags"] = flags
         if len(out) < max(3, cfg.min_points // 2):
-            raise ClipError("track_failed", f"contact point recovered in {len(out)}/{len(grays)} frames")
+            raise ClipError("track_failed", f"contact point recovered in {len(out)}/{T} frames")
         state.trajectory = np.asarray(out, dtype=np.float64)  # (T', 2) pixels of F_obs
         state.trajectory_t = np.clip(np.asarray(ts, dtype=np.float64), 0.0, 1.0)  # (T',)
         return state

@@ -35,11 +35,18 @@ def _inside(p: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def track_lk(
-    grays: Sequence[np.ndarray], points: np.ndarray, cfg: TrackConfig
+    grays: Sequence[np.ndarray], points: np.ndarray, cfg: TrackConfig, guess: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Track points (N, 2) given in grays[0] through T (H, W) uint8 frames.
-    -> (tracks (T, N, 2) float64 pixels, visible (T, N) bool). Visibility only ever goes from
-    True to False; a point outside grays[0] is invisible from the start."""
+    -> (tracks (T, N, 2) float64 pixels, visible (T, N) bool). Without `guess`, visibility only
+    ever goes from True to False; a point outside grays[0] is invisible from the start.
+
+    guess (T, N, 2) (NaN where unknown): a prediction of every point in every frame (e.g. the
+    hand's motion carrying a held object). LK then starts each step from the predicted motion
+    (prev + guess[t] - guess[t-1]) instead of from no motion, so it converges under motion far
+    larger than its pyramid reaches (20-30 px a frame, blur); and a lost point is looked for
+    again in each later frame, from frame 0's appearance at its predicted place (forward-backward
+    checked against frame 0), so the hand covering the object for a frame does not lose it."""
     T = len(grays)
     p0 = np.asarray(points, dtype=np.float64).reshape(-1, 2)  # (N, 2)
     n = p0.shape[0]
@@ -63,22 +70,40 @@ def track_lk(
 
     lk = dict(winSize=win, maxLevel=int(cfg.levels), criteria=crit)
 
-    def fb_step(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """LK a -> b from p (M, 2) and back; -> (positions in b (M, 2), passed the check (M,))."""
+    def fb_step(a: np.ndarray, b: np.ndarray, p: np.ndarray,
+                init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """LK a -> b from p (M, 2) and back; -> (positions in b (M, 2), passed the check (M,)).
+        init (M, 2): where to start looking in b (else at p)."""
         p32 = p.astype(np.float32).reshape(-1, 1, 2)
-        q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, None, **lk)
-        r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, None, **lk)
+        if init is None:
+            q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, None, **lk)
+        else:
+            q = init.astype(np.float32).reshape(-1, 1, 2).copy()
+            q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, q, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, p32.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         q = q.reshape(-1, 2).astype(np.float64)
         fb = np.linalg.norm(r.reshape(-1, 2).astype(np.float64) - p, axis=1)
         return q, (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb < cfg.fb_threshold_px)
 
+    g = None
+    if guess is not None:
+        g = np.asarray(guess, dtype=np.float64)
+        if g.shape != (T, n, 2):
+            raise ValueError(f"guess must be ({T}, {n}, 2), got {g.shape}")
+
     for t in range(1, T):
         tracks[t] = tracks[t - 1]
         act = np.flatnonzero(visible[t - 1])  # (M,)
+        if g is not None:
+            _reacquire(imgs, tracks, visible, g, t, act, fb_step, shape)
         if act.size == 0:
             continue
         prev = tracks[t - 1, act]  # (M, 2)
-        nxt, ok = fb_step(imgs[t - 1], imgs[t], prev)
+        init = None
+        if g is not None:
+            step = g[t, act] - g[t - 1, act]  # (M, 2) predicted motion
+            init = np.where(np.isfinite(step), prev + np.nan_to_num(step), prev)
+        nxt, ok = fb_step(imgs[t - 1], imgs[t], prev, init)
         if cfg.compensate_motion and ok.sum() >= 3:
             # LK's window model is a pure shift: under rotation it drifts. Undo the frame's
             # similarity motion (fitted to the first pass), track the small remainder, map back.
@@ -99,6 +124,20 @@ def track_lk(
         tracks[t, act[ok]] = nxt[ok]
         visible[t, act] = ok
     return tracks, visible
+
+
+def _reacquire(imgs: Sequence[np.ndarray], tracks: np.ndarray, visible: np.ndarray, g: np.ndarray, t: int,
+               act: np.ndarray, fb_step, shape: tuple[int, int]) -> None:
+    """Points lost before frame t with a prediction there: LK from frame 0 (their appearance when
+    tracking started) to frame t, starting at the prediction, checked back to frame 0. Found ones
+    are visible in frame t (written into tracks / visible in place)."""
+    lost = np.setdiff1d(np.flatnonzero(visible[0] & np.isfinite(g[t]).all(axis=1)), act)
+    if lost.size == 0:
+        return
+    q, ok = fb_step(imgs[0], imgs[t], tracks[0, lost], g[t, lost])
+    ok &= _inside(q, shape)
+    tracks[t, lost[ok]] = q[ok]
+    visible[t, lost[ok]] = True
 
 
 def select_track_points(

@@ -1,0 +1,335 @@
+"""Hand-object detector for raw video with a pretrained hand model (registered as detector
+"hands"; `detect.backend=auto` uses it for a video without a detections file when the hand
+model is installed, else the colour detector "offline").
+
+1. Hands: the hand model (backends/hand_model.py) on every frame of the clip, in time order;
+   poses linked into hand tracks (vision.handpose.link_hands): the side is the track's vote, and
+   gaps of a frame or two (motion blur) are filled from the neighbours. A hand's box is its
+   landmarks' extent, padded.
+2. Camera: corner tracks and one homography per frame link (the colour detector's camera step,
+   backends/offline_detector.track_camera), at `offline_scale`.
+3. The object in contact: the thing at the fingertips that then moves with the hand and not
+   with the camera. For a frame k and a later frame f where the hand has moved
+   `min_shift_frac` x its scale off the camera's motion, a pixel near the fingertips moves with
+   the hand when frame f sampled through the hand's similarity (fitted to its palm and finger-root
+   landmarks, k -> f) explains it better, by `margin` grey levels, than frame f sampled through
+   the camera homography. Those pixels, less the hand's own (its landmark silhouette and the
+   clip's hand colour), textured, in the connected components that touch the fingertips, are the
+   object in frame k. The grasp is the first frame where the object is found (and found again
+   in most of the decided frames after it).
+4. The object's box on every frame: the parts found after the grasp (the fingers hide a
+   different part in each frame) carried back into the grasp frame by the hand's similarity and
+   pooled; that box carried along by the hand's similarity after the grasp, and back through the
+   camera before it (the object rests in the world until the hand takes it).
+5. Contact: the hand holding it is "portable" from `contact_lead` frames before the grasp on,
+   with offset = object centre - hand centre; other hands "none".
+A clip where nothing at the fingertips ever moves with the hand (a pressed button, a touched
+wall) gets hands but no object: the detect stage makes that clip an error row (`no_contact`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+
+from ..types import Box, DetObject, FrameDetections, Hand
+from ..vision.handpose import (
+    HandTrack,
+    apply_similarity,
+    hand_mask,
+    hand_scale,
+    landmark_box,
+    link_hands,
+    similarity_between,
+)
+from .hand_model import HandModel, hand_model_problem
+from .offline_detector import ColourModel, OfflineParams, track_camera
+from .registry import register
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class HandObjectParams:
+    """Lengths are fractions of the hand's scale (wrist -> middle knuckle) unless named _px."""
+
+    min_shift_frac: float = 0.25  # the hand moved this far off the camera's motion: decidable
+    max_gap: int = 4  # ... within this many frames after k
+    margin: float = 6.0  # grey levels by which the hand's motion must explain a pixel better
+    texture_level: float = 6.0  # Sobel magnitude (blurred grey levels) of a usable object pixel
+    reach_frac: float = 1.2  # the search region: the hand's box grown by this
+    tip_reach_frac: float = 0.2  # the grip zone: the hand's hull grown by this
+    hand_pad_frac: float = 0.12  # the hand's own pixels: its silhouette dilated by this
+    min_object_frac: float = 0.15  # smallest object: this x scale^2 pixels
+    colour_k: float = 2.5  # hand colour: within colour_k robust sigmas on each YCrCb channel
+    blur_sigma: float = 1.0
+    contact_lead: int = 2
+    confirm_share: float = 0.5  # the grasp: found again in this share of the decided frames after
+
+
+class HandObjectDetector:
+    """Hands from a hand model, the object in contact from the motion it shares with the hand
+    (module docstring)."""
+
+    def __init__(self, offline_scale: float = 0.5, hand_mode: str = "image", hand_complexity: int = 0,
+                 hand_upscale: float = 1.5, hand_min_confidence: float = 0.5,
+                 offline_max_hands: int = 2, params: HandObjectParams | None = None,
+                 model: Any = None):
+        self.scale = float(offline_scale)
+        self.p = params or HandObjectParams()
+        self.model = model if model is not None else HandModel(
+            mode=hand_mode, model_complexity=hand_complexity, max_hands=offline_max_hands,
+            min_detection_confidence=hand_min_confidence, upscale=hand_upscale)
+
+    @staticmethod
+    def check(hand_complexity: int = 0, **_: Any) -> str | None:
+        return hand_model_problem(int(hand_complexity))
+
+    def detect(self, frames: Sequence[np.ndarray], frame_indices: Sequence[int]) -> list[FrameDetections]:
+        """frames: T x (H, W, 3) uint8 RGB of one clip, in time order -> one FrameDetections per
+        frame, in pixels of the given frames (hands carry their landmarks)."""
+        if len(frames) != len(frame_indices):
+            raise ValueError(f"{len(frames)} frames but {len(frame_indices)} frame indices")
+        if not frames:
+            return []
+        T = len(frames)
+        H, W = frames[0].shape[:2]
+        tracks = link_hands(self.model.estimate(frames))
+        objects: list[Box | None] = [None] * T
+        holder: int | None = None  # index of the hand track that holds the object
+        grasp: int | None = None
+        if T >= 2 and tracks:
+            cam = camera_homographies(frames, self.scale)  # (T, 3, 3): frame k px -> frame 0 px
+            found = held_object(frames, tracks, cam, self.p)
+            if found is not None:
+                holder, grasp, objects = found
+        out = []
+        for k, idx in enumerate(frame_indices):
+            obj = objects[k]
+            hands = []
+            for j, tr in enumerate(tracks):
+                pose = tr.poses[k]
+                if pose is None:
+                    continue
+                hb = landmark_box(pose.landmarks, size=(W, H))
+                state, offset = "none", (0.0, 0.0)
+                if obj is not None and j == holder and grasp is not None and k >= grasp - self.p.contact_lead:
+                    state = "portable"
+                    offset = (obj.center[0] - hb.center[0], obj.center[1] - hb.center[1])
+                lm = tuple((float(x), float(y)) for x, y in pose.landmarks)
+                hands.append(Hand(hb, float(pose.score), tr.side, state, offset, lm))
+            objs = (DetObject(obj, 1.0),) if obj is not None else ()
+            out.append(FrameDetections(int(idx), tuple(hands), objs))
+        return out
+
+
+def camera_homographies(frames: Sequence[np.ndarray], scale: float) -> np.ndarray:
+    """(T, 3, 3): frame k px -> frame 0 px, from corner tracks at `scale` of the frame size."""
+    H, W = frames[0].shape[:2]
+    size = (max(8, int(round(W * scale))), max(8, int(round(H * scale))))
+    grays = [cv2.cvtColor(cv2.resize(f, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY) for f in frames]
+    cam = track_camera(grays, OfflineParams())
+    S = np.diag([size[0] / W, size[1] / H, 1.0])  # frame px -> analysis px
+    out = np.linalg.inv(S) @ cam.to_first @ S  # (T, 3, 3)
+    return out / out[:, 2:3, 2:3]
+
+
+def _between(cam: np.ndarray, a: int, b: int) -> np.ndarray:
+    """(3, 3): frame a px -> frame b px."""
+    M = np.linalg.inv(cam[b]) @ cam[a]
+    return M / M[2, 2]
+
+
+def _hand_colour(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack]) -> ColourModel | None:
+    """The clip's hand colour from the core of every found hand's silhouette."""
+    px = []
+    for tr in tracks:
+        for k, pose in enumerate(tr.poses):
+            if pose is None or tr.interpolated[k]:
+                continue
+            m = hand_mask(pose.landmarks, frames[k].shape[:2], width_frac=0.12)
+            if m.any():
+                px.append(cv2.cvtColor(frames[k], cv2.COLOR_RGB2YCrCb)[m])
+    if not px:
+        return None
+    allpx = np.concatenate(px).astype(np.float64)
+    if len(allpx) < 20:
+        return None
+    return ColourModel.fit(allpx, (14.0, 4.0, 4.0))
+
+
+def moves_with_hand(frame_k: np.ndarray, frame_f: np.ndarray, S: np.ndarray, Hc: np.ndarray,
+                    margin: float) -> np.ndarray:
+    """(H, W) bool: pixels of frame k (blurred float32 (H, W, 3)) that frame f explains better
+    through the hand's similarity S (2, 3) than through the camera homography Hc (3, 3), both
+    k -> f, by `margin` grey levels (mean absolute difference over the channels)."""
+    h, w = frame_k.shape[:2]
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    via_hand = cv2.warpAffine(frame_f, S, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT)
+    via_cam = cv2.warpPerspective(frame_f, Hc, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT)
+    e_hand = np.abs(via_hand - frame_k).mean(axis=2)
+    e_cam = np.abs(via_cam - frame_k).mean(axis=2)
+    return e_hand + margin < e_cam
+
+
+def _object_in_frame(k: int, f: int, lm_k: np.ndarray, lm_f: np.ndarray, blurred: Sequence[np.ndarray],
+                     texture: np.ndarray, skin: np.ndarray, cam: np.ndarray, p: HandObjectParams) -> np.ndarray | None:
+    """(H, W) bool mask of the object at the fingertips of hand pose lm_k in frame k, judged
+    against frame f, or None when nothing there moves with the hand."""
+    S = similarity_between(lm_k, lm_f)
+    if S is None:
+        return None
+    h, w = blurred[k].shape[:2]
+    sc = hand_scale(lm_k)
+    with_hand = moves_with_hand(blurred[k], blurred[f], S, _between(cam, k, f), p.margin)
+    box = landmark_box(lm_k, pad_frac=p.reach_frac, size=(w, h))
+    region = np.zeros((h, w), dtype=bool)
+    region[int(box.y1):int(np.ceil(box.y2)), int(box.x1):int(np.ceil(box.x2))] = True
+    own = hand_mask(lm_k, (h, w))
+    pad = max(1, int(round(p.hand_pad_frac * sc)))
+    own = cv2.dilate(own.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1,) * 2)) > 0
+    cand = with_hand & region & texture & ~own & ~skin
+    cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE,
+                            cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    n, lab, st, _ = cv2.connectedComponentsWithStats(cand)
+    if n <= 1:
+        return None
+    grip = grip_zone(lm_k, (h, w), p.tip_reach_frac)
+    inside = np.bincount(lab[grip & (lab > 0)], minlength=n)  # (n,) pixels of each component in the grip
+    keep = [j for j in range(1, n) if inside[j] >= max(4, 0.2 * st[j, cv2.CC_STAT_AREA])]
+    if not keep:
+        return None
+    obj = np.isin(lab, keep)
+    if int(obj.sum()) < p.min_object_frac * sc * sc:
+        return None
+    return obj
+
+
+def grip_zone(lm: np.ndarray, shape: tuple[int, int], reach_frac: float) -> np.ndarray:
+    """(H, W) bool: where a held object sits: the convex hull of the thumb and the fingers
+    (the grip's aperture, palm included) grown by reach_frac x the hand's scale. A shadow or a
+    wall patch beside the fingertips moves with the hand too, but lies outside it."""
+    h, w = shape
+    m = np.zeros((h, w), dtype=np.uint8)
+    hull = cv2.convexHull(np.round(np.asarray(lm, dtype=np.float64)).astype(np.int32).reshape(-1, 1, 2))
+    cv2.fillConvexPoly(m, hull, 1)
+    r = max(1, int(round(reach_frac * hand_scale(lm))))
+    return cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+
+
+def _mask_box(m: np.ndarray) -> Box:
+    ys, xs = np.nonzero(m)
+    return Box(float(xs.min()) - 0.5, float(ys.min()) - 0.5, float(xs.max()) + 0.5, float(ys.max()) + 0.5)
+
+
+def _carry_box(box: Box, M: np.ndarray, size: tuple[int, int]) -> Box | None:
+    """A box moved by a (3, 3) homography or (2, 3) similarity: the box of its moved corners,
+    clipped to the (W, H) frame; None when it leaves the frame."""
+    c = np.array([[box.x1, box.y1], [box.x2, box.y1], [box.x2, box.y2], [box.x1, box.y2]])
+    if M.shape == (2, 3):
+        q = apply_similarity(M, c)
+    else:
+        ph = np.c_[c, np.ones(4)] @ M.T
+        q = ph[:, :2] / ph[:, 2:3]
+    w, h = size
+    x1, y1 = max(0.0, q[:, 0].min()), max(0.0, q[:, 1].min())
+    x2, y2 = min(float(w), q[:, 0].max()), min(float(h), q[:, 1].max())
+    if x2 - x1 < 2 or y2 - y1 < 2:
+        return None
+    return Box(float(x1), float(y1), float(x2), float(y2))
+
+
+def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: np.ndarray,
+                p: HandObjectParams) -> tuple[int, int, list[Box | None]] | None:
+    """(index of the holding hand track, grasp frame, object box per frame) or None."""
+    T = len(frames)
+    h, w = frames[0].shape[:2]
+    blurred = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), p.blur_sigma) for f in frames]
+    colour = _hand_colour(frames, tracks)
+    best = None
+    for j, tr in enumerate(tracks):
+        found: dict[int, np.ndarray] = {}
+        decided: list[int] = []
+        for k in range(T - 1):
+            lm_k = tr.landmarks(k)
+            if lm_k is None or tr.interpolated[k]:
+                continue
+            f = _partner(tr, k, cam, p)
+            if f is None:
+                continue
+            decided.append(k)
+            g = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY).astype(np.float32)
+            g = cv2.GaussianBlur(g, (0, 0), p.blur_sigma)
+            texture = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)) > p.texture_level
+            skin = colour.mask(cv2.cvtColor(frames[k], cv2.COLOR_RGB2YCrCb), p.colour_k) if colour is not None \
+                else np.zeros((h, w), dtype=bool)
+            m = _object_in_frame(k, f, lm_k, tr.landmarks(f), blurred, texture, skin, cam, p)
+            if m is not None:
+                found[k] = m
+        grasp = None
+        for k in sorted(found):
+            later = [d for d in decided if d > k]
+            if not later or sum(d in found for d in later) >= p.confirm_share * len(later):
+                grasp = k
+                break
+        if grasp is None:
+            continue
+        support = sum(1 for k in found if k >= grasp)
+        if best is None or support > best[0]:
+            best = (support, j, grasp, found)
+    if best is None:
+        return None
+    _, j, grasp, found = best
+    tr = tracks[j]
+    boxes: list[Box | None] = [None] * T
+    lm_g = tr.landmarks(grasp)
+    assert lm_g is not None
+    # The object's extent: the fingers hide a different part of it in every frame, so the parts
+    # seen after the grasp are carried back into the grasp frame by the hand's motion (the
+    # object moves with it) and pooled.
+    whole = np.zeros((h, w), dtype=np.uint8)
+    for k, m in found.items():
+        if k < grasp:
+            continue
+        lm_k = tr.landmarks(k)
+        S = similarity_between(lm_k, lm_g) if lm_k is not None else None
+        if S is not None:
+            whole |= cv2.warpAffine(m.astype(np.uint8), S, (w, h), flags=cv2.INTER_NEAREST)
+    box_g = _mask_box(whole > 0) if whole.any() else _mask_box(found[grasp])
+    for k in range(T):
+        if k == grasp:
+            boxes[k] = box_g
+        elif k < grasp:
+            boxes[k] = _carry_box(box_g, _between(cam, grasp, k), (w, h))
+        else:
+            lm_k = tr.landmarks(k)
+            S = similarity_between(lm_g, lm_k) if lm_k is not None else None
+            boxes[k] = _carry_box(box_g, S, (w, h)) if S is not None else None
+    log.debug("hand detector: grasp at frame %d by the %s hand, object found in %d frames", grasp, tr.side, len(found))
+    return j, grasp, boxes
+
+
+def _partner(tr: HandTrack, k: int, cam: np.ndarray, p: HandObjectParams) -> int | None:
+    """The first frame f in (k, k + max_gap] where the hand has moved min_shift_frac x its scale
+    off the camera's motion (its landmarks compared with where the camera alone takes them)."""
+    lm_k = tr.landmarks(k)
+    assert lm_k is not None
+    need = p.min_shift_frac * hand_scale(lm_k)
+    T = len(tr.poses)
+    for f in range(k + 1, min(T, k + p.max_gap + 1)):
+        lm_f = tr.landmarks(f)
+        if lm_f is None or tr.interpolated[f]:
+            continue
+        Hc = _between(cam, k, f)
+        ph = np.c_[lm_k, np.ones(len(lm_k))] @ Hc.T
+        by_cam = ph[:, :2] / ph[:, 2:3]
+        if float(np.median(np.linalg.norm(lm_f - by_cam, axis=1))) >= need:
+            return f
+    return None
+
+
+register("detector", "hands")(HandObjectDetector)
