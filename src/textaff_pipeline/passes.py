@@ -343,12 +343,15 @@ def _to_box(v: Sequence[float] | None) -> Box | None:
 def _det_doc(d: FrameDetections) -> dict[str, Any]:
     return {"frame": int(d.frame),
             "hands": [{"box": _box_list(h.box), "score": float(h.score), "side": h.side, "state": h.state,
-                       "offset": [float(h.offset[0]), float(h.offset[1])]} for h in d.hands],
+                       "offset": [float(h.offset[0]), float(h.offset[1])],
+                       "landmarks": None if h.landmarks is None else [[float(x), float(y)] for x, y in h.landmarks]}
+                      for h in d.hands],
             "objects": [{"box": _box_list(o.box), "score": float(o.score)} for o in d.objects]}
 
 
 def _det_from(doc: dict[str, Any]) -> FrameDetections:
-    hands = tuple(Hand(Box(*h["box"]), h["score"], h["side"], h["state"], (h["offset"][0], h["offset"][1]))
+    hands = tuple(Hand(Box(*h["box"]), h["score"], h["side"], h["state"], (h["offset"][0], h["offset"][1]),
+                       None if h.get("landmarks") is None else tuple((x, y) for x, y in h["landmarks"]))
                   for h in doc["hands"])
     objects = tuple(DetObject(Box(*o["box"]), o["score"]) for o in doc["objects"])
     return FrameDetections(int(doc["frame"]), hands, objects)

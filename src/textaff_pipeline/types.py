@@ -42,6 +42,12 @@ class Hand:
     side: str  # "left" | "right"
     state: str  # "none" | "self" | "other" | "portable" | "stationary"
     offset: tuple[float, float] = (0.0, 0.0)  # hand centre -> object centre, pixels
+    # a hand model's 21 landmarks (vision/handpose.py numbering), ((x, y), ...) pixels; None for
+    # box-only detectors (100DOH, EPIC's files, the colour detector)
+    landmarks: tuple[tuple[float, float], ...] | None = None
+
+    def landmark_array(self) -> "np.ndarray | None":  # (21, 2) float64 or None
+        return None if self.landmarks is None else np.asarray(self.landmarks, dtype=np.float64).reshape(-1, 2)
 
 
 @dataclass(frozen=True)

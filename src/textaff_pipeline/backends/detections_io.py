@@ -141,7 +141,8 @@ def scale_detections(det: FrameDetections, sx: float, sy: float) -> FrameDetecti
     return FrameDetections(
         frame=det.frame,
         hands=tuple(
-            Hand(h.box.scaled(sx, sy), h.score, h.side, h.state, (h.offset[0] * sx, h.offset[1] * sy))
+            Hand(h.box.scaled(sx, sy), h.score, h.side, h.state, (h.offset[0] * sx, h.offset[1] * sy),
+                 None if h.landmarks is None else tuple((x * sx, y * sy) for x, y in h.landmarks))
             for h in det.hands
         ),
         objects=tuple(DetObject(o.box.scaled(sx, sy), o.score) for o in det.objects),
