@@ -14,6 +14,15 @@ Variants: `ours` (defaults), `no-mask` (hands and moving objects not masked out)
 `hoi-forecast` (that project's recipe: every frame pair, all features, brute-force 2-NN with a
 0.7 ratio test, RANSAC at 4 px, no refinement; SIFT stands in for SURF, which this OpenCV build
 lacks), plus any `--variant name:key=value,key=value` given.
+
+Sets (`--set-kind easy|realistic|both`): `easy` is the clean clips above (seed `--seed`);
+`realistic` is `textaff synth --preset realistic` (10 fps; fast motion >= 25 px/frame, motion
+blur, the hand over 35 % of the object, exposure drift, JPEG 40, head shake; seed
+`--realistic-seed`, 16016 by default, used nowhere in tests or tuning), run with
+frames.fps = frames.track_fps = 10 on top of each variant, so the pipeline sees every frame as
+it did on the real EPIC clips at 10 fps. `both` prints the two side by side in one table:
+
+    .venv/bin/python benchmarks/label_quality.py --set-kind both --clips 50 --seed 7 --realistic-seed 16016
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ from textaff_pipeline.runner import clip_seed, process_clip  # noqa: E402
 from textaff_pipeline.sources.base import build_source  # noqa: E402
 from textaff_pipeline.stages import build_stages  # noqa: E402
 from textaff_pipeline.stages.base import StageContext  # noqa: E402
-from textaff_pipeline.synth import read_ground_truth, write_layout  # noqa: E402
+from textaff_pipeline.synth import PRESET_FPS, PRESETS, read_ground_truth, write_layout  # noqa: E402
 from textaff_pipeline.vision.curve import CurveParams, curve_points  # noqa: E402
 from textaff_pipeline.vision.homography import corner_error  # noqa: E402
 
@@ -58,6 +67,13 @@ VARIANTS: dict[str, dict] = {
         "frames.max_obs_frames": 0,
     },
 }
+
+
+SET_KINDS = ("easy", "realistic", "both")
+REALISTIC_SEED = 16016  # issue 16; not used by any test or tuning run
+# the realistic set is 10-fps video: sample every frame of it, as on the real clips
+SET_OVERRIDES: dict[str, dict] = {"easy": {}, "realistic": {"frames.fps": PRESET_FPS["realistic"],
+                                                             "frames.track_fps": PRESET_FPS["realistic"]}}
 
 
 @dataclass
@@ -146,43 +162,81 @@ def _value(text: str):
         return text
 
 
+def make_set(kind: str, root: Path, clips: int, seed: int) -> None:
+    """Synthesise one set's local layout into `root` unless it is there already."""
+    if (root / "ground_truth.jsonl").is_file():
+        return
+    t0 = time.perf_counter()
+    if kind == "realistic":
+        write_layout(root, n_clips=clips, seed=seed, layout="local", fps=PRESET_FPS["realistic"],
+                     realism=PRESETS["realistic"])
+    else:
+        write_layout(root, n_clips=clips, seed=seed, layout="local")
+    print(f"generated {clips} {kind} synthetic clips in {time.perf_counter() - t0:.1f}s -> {root}")
+
+
+COLUMNS = (("yield", "yield", "{:.0%}"), ("centroid median px", "centroid_median_px", "{:.2f}"),
+           ("curve ADE median px", "ade_median_px", "{:.2f}"), ("corner median px", "corner_median_px", "{:.3f}"),
+           ("corner p90 px", "corner_p90_px", "{:.3f}"), ("s/clip", "s_per_clip", "{:.3f}"))
+
+
+def print_table(rows: dict[str, dict[str, dict]], sets: list[str]) -> None:
+    """One row per variant; each figure once per set, side by side."""
+    head = ["variant"] + [f"{label} {k}" if len(sets) > 1 else label for label, _, _ in COLUMNS for k in sets]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for name, per_set in rows.items():
+        cells = [name] + [fmt.format(per_set[k][key]) for _, key, fmt in COLUMNS for k in sets]
+        print("| " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--data", type=Path, default=None, help="existing synthetic local layout to use")
+    ap.add_argument("--seed", type=int, default=7, help="seed of the easy set")
+    ap.add_argument("--set-kind", choices=SET_KINDS, default="easy",
+                    help="easy (clean clips) | realistic (textaff synth --preset realistic) | both, side by side")
+    ap.add_argument("--realistic-seed", type=int, default=REALISTIC_SEED)
+    ap.add_argument("--realistic-clips", type=int, default=None, help="default: --clips")
+    ap.add_argument("--data", type=Path, default=None, help="existing synthetic local layout to use (easy set)")
+    ap.add_argument("--realistic-data", type=Path, default=None, help="the same for the realistic set")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     ap.add_argument("--variants", default="ours,no-mask,hoi-forecast")
     ap.add_argument("--variant", action="append", default=[], help="extra: name:key=value,key=value")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
-    root = args.data or args.out / f"synth-lq-{args.clips}-{args.seed}"
-    if not (root / "ground_truth.jsonl").is_file():
-        t0 = time.perf_counter()
-        write_layout(root, n_clips=args.clips, seed=args.seed, layout="local")
-        print(f"generated {args.clips} synthetic clips in {time.perf_counter() - t0:.1f}s -> {root}")
+    sets = ["easy", "realistic"] if args.set_kind == "both" else [args.set_kind]
+    n_real = args.realistic_clips or args.clips
+    roots = {"easy": args.data or args.out / f"synth-lq-{args.clips}-{args.seed}",
+             "realistic": args.realistic_data or args.out / f"synth-lq-realistic-{n_real}-{args.realistic_seed}"}
+    seeds = {"easy": args.seed, "realistic": args.realistic_seed}
+    for kind in sets:
+        make_set(kind, roots[kind], args.clips if kind == "easy" else n_real, seeds[kind])
     args.out.mkdir(parents=True, exist_ok=True)
-    gts = {g["clip_id"]: g for g in read_ground_truth(root)}
     variants = {k: VARIANTS[k] for k in args.variants.split(",") if k}
     for spec in args.variant:
         name, _, kvs = spec.partition(":")
         variants[name] = {k: _value(v) for k, v in (kv.split("=", 1) for kv in kvs.split(",") if kv)}
-    rows = []
-    for name, ov in variants.items():
-        scores = run_variant(name, ov, root, gts)
-        rows.append(summarize(name, scores))
-        (args.out / f"label_quality-{name}.json").write_text(
-            json.dumps([s.__dict__ for s in scores], indent=1))
-    print(f"\nlabel quality on {len(gts)} synthetic clips (456x256, 30 fps), seed {args.seed}")
-    print("| variant | corner median px | corner p90 px | centroid median px | curve ADE median px | yield | s/clip |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['variant']} | {r['corner_median_px']:.3f} | {r['corner_p90_px']:.3f} | "
-              f"{r['centroid_median_px']:.2f} | {r['ade_median_px']:.2f} | {r['yield']:.0%} | {r['s_per_clip']:.3f} |")
-    for r in rows:
-        if r["failures"]:
-            print(f"{r['variant']} failures: {r['failures']}")
+    rows: dict[str, dict[str, dict]] = {name: {} for name in variants}
+    n_gt = {}
+    for kind in sets:
+        gts = {g["clip_id"]: g for g in read_ground_truth(roots[kind])}
+        n_gt[kind] = len(gts)
+        for name, ov in variants.items():
+            scores = run_variant(name, {**SET_OVERRIDES[kind], **ov}, roots[kind], gts)
+            rows[name][kind] = summarize(name, scores)
+            tag = name if kind == "easy" else f"{kind}-{name}"
+            (args.out / f"label_quality-{tag}.json").write_text(json.dumps([s.__dict__ for s in scores], indent=1))
+    what = {"easy": f"{n_gt.get('easy')} easy clips (456x256, 30 fps, seed {args.seed})",
+            "realistic": f"{n_gt.get('realistic')} realistic clips (456x256, 10 fps, --preset realistic, "
+                         f"seed {args.realistic_seed})"}
+    print("\nlabel quality on " + " and ".join(what[k] for k in sets))
+    print_table(rows, sets)
+    for name, per_set in rows.items():
+        for kind in sets:
+            if per_set[kind]["failures"]:
+                print(f"{name} ({kind}) failures: {per_set[kind]['failures']}")
 
 
 if __name__ == "__main__":

@@ -231,40 +231,6 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
 
 
 @app.command()
-def synth(out: Path = typer.Argument(..., help="Output folder (must be new or empty)."),
-          clips: int = typer.Option(8, "--clips", "-n"),
-          seed: int = typer.Option(0, "--seed"),
-          layout: str = typer.Option("local", "--layout", help="local | epic | ego4d"),
-          width: int = typer.Option(456, "--width"),
-          height: int = typer.Option(256, "--height"),
-          fps: Optional[float] = typer.Option(None, "--fps", help="Default 30; epic: 60, the rate EPIC's "
-                                              "frames and detections are numbered at."),
-          clips_per_video: Optional[int] = typer.Option(None, "--clips-per-video", help="Default 2-3 at random."),
-          textureless: int = typer.Option(0, "--textureless", help="How many clips show a textureless wall."),
-          motion: Optional[str] = typer.Option(None, "--motion", help="rotation | translation | mixed"),
-          interaction: Optional[str] = typer.Option(None, "--interaction", help="hand | tool"),
-          codec: str = typer.Option("libx264", "--codec", help="libx264 | mpeg4"),
-          crf: int = typer.Option(23, "--crf"),
-          directions: str = typer.Option("uniform", "--directions",
-                                         help="uniform: each motion's direction and rotation sense at random | "
-                                              "verb: they follow the verb (push away, pull towards the wearer, "
-                                              "open counter-clockwise ...), so a model can learn them from the text."
-                                         )) -> None:
-    """Write synthetic egocentric clips with exact ground truth (ground_truth.jsonl)."""
-    from .synth import write_layout
-
-    if fps is None:
-        fps = 60.0 if layout == "epic" else 30.0
-    try:
-        root = write_layout(out, n_clips=clips, seed=seed, layout=layout, width=width, height=height, fps=fps,
-                            clips_per_video=clips_per_video, textureless=textureless, motion=motion,
-                            interaction=interaction, codec=codec, crf=crf, directions=directions)
-    except (ValueError, FileExistsError) as e:
-        _fail(str(e))
-    typer.echo(f"wrote {clips} synthetic clips ({layout} layout) to {root}")
-
-
-@app.command()
 def classify(
     root: Path = typer.Argument(..., help="Dataset root."),
     source: str = typer.Option("local", "--source", "-s"),

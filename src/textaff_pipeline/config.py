@@ -6,9 +6,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import re
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import yaml
 
@@ -180,8 +183,187 @@ class ConfigError(ValueError):
     pass
 
 
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+# ---- what each value may be ------------------------------------------------------------------
+# Types come from the dataclass fields; the ranges and choices below are declared per dotted key.
+# Backend names come from the registries (BACKEND_KEYS); homography's OpenCV-dependent choices
+# from vision/homography.check_config. load_config checks all of it before anything is written.
+
+
+@dataclass(frozen=True)
+class Limit:
+    ge: float | None = None  # value >= ge
+    gt: float | None = None  # value > gt
+    le: float | None = None  # value <= le
+    lt: float | None = None  # value < lt
+    choices: tuple[str, ...] | None = None
+    pattern: str | None = None  # a regular expression the whole string must match
+    hint: str = ""  # how to read the pattern, for the message
+
+    def problem(self, value: Any) -> str | None:
+        if value is None:
+            return None
+        if self.choices is not None and value not in self.choices:
+            return f"must be one of {list(self.choices)}"
+        if self.pattern is not None and not re.fullmatch(self.pattern, value):
+            return f"must be {self.hint or 'like ' + self.pattern}"
+        bounds = [(self.ge, ">=", value >= self.ge if self.ge is not None else True),
+                  (self.gt, ">", value > self.gt if self.gt is not None else True),
+                  (self.le, "<=", value <= self.le if self.le is not None else True),
+                  (self.lt, "<", value < self.lt if self.lt is not None else True)]
+        bad = [f"{op} {b:g}" for b, op, holds in bounds if b is not None and not holds]
+        if bad:
+            have = " and ".join(f"{op} {b:g}" for b, op, _ in bounds if b is not None)
+            return f"must be {have}"
+        return None
+
+
+_POSITIVE = Limit(gt=0)
+_NONNEG = Limit(ge=0)
+_AT_LEAST_1 = Limit(ge=1)
+_UNIT = Limit(ge=0, le=1)
+_DEVICE = Limit(pattern=r"cpu|cuda(:\d+)?|mps", hint="cpu, cuda, cuda:N or mps")
+
+LIMITS: dict[str, Limit] = {
+    "shard_size": Limit(ge=1, le=100_000),
+    "shard_max_cost": _AT_LEAST_1,
+    "max_error_rate": _UNIT,
+    # a frame is width x height x 3 bytes, held for every sampled frame of a clip
+    "frames.width": Limit(ge=16, le=4096),
+    "frames.height": Limit(ge=16, le=4096),
+    "frames.fps": Limit(gt=0, le=240),
+    "frames.track_fps": Limit(gt=0, le=240),
+    "frames.track_seconds": Limit(gt=0, le=10),
+    "frames.max_span_seconds": Limit(gt=0, le=3600),
+    "frames.max_obs_frames": Limit(ge=0, le=1000),
+    "classify.base_url": Limit(pattern=r"https?://\S+", hint="an http:// or https:// URL"),
+    "classify.model": Limit(pattern=r".*\S.*", hint="a model name"),
+    "classify.api_key_env": Limit(pattern=r"[A-Za-z_][A-Za-z0-9_]*", hint="an environment variable name"),
+    "classify.prompt_file": Limit(pattern=r".*\S.*", hint="a file name"),
+    "classify.timeout_s": Limit(gt=0, le=3600),
+    "classify.max_retries": Limit(ge=0, le=20),
+    "classify.concurrency": Limit(ge=1, le=256),
+    "classify.backoff_s": Limit(ge=0, le=600),
+    "classify.backoff_max_s": Limit(ge=0, le=3600),
+    "classify.max_tokens": Limit(ge=1, le=100_000),
+    "detect.hand_threshold": _UNIT,
+    "detect.object_threshold": _UNIT,
+    "detect.device": _DEVICE,
+    "detect.offline_scale": Limit(gt=0, le=1),
+    "detect.offline_max_hands": Limit(ge=1, le=8),
+    "segment.device": _DEVICE,
+    "segment.box_threshold": _UNIT,
+    "segment.text_threshold": _UNIT,
+    "homography.n_features": Limit(ge=0, le=1_000_000),  # SIFT: 0 = no cap
+    "homography.ratio": Limit(gt=0, le=1),
+    "homography.reproj_px": _POSITIVE,
+    "homography.min_inliers": Limit(ge=4),
+    "homography.max_corner_shift": _POSITIVE,
+    "homography.max_skips": _NONNEG,
+    "homography.mask_pad": _NONNEG,
+    "homography.confidence": Limit(gt=0, lt=1),
+    "homography.max_iters": Limit(ge=1, le=10_000_000),
+    "homography.max_inlier_rmse_px": _POSITIVE,
+    "homography.max_area_change": Limit(ge=1),
+    "homography.min_inlier_spread": _UNIT,
+    "homography.refine_border_px": _NONNEG,
+    "homography.polish_iters": Limit(ge=0, le=100),
+    "homography.sift_contrast": _POSITIVE,
+    "homography.flow_corners": Limit(ge=4, le=100_000),
+    "homography.flow_fb_px": _NONNEG,
+    "homography.flow_min_eig": _NONNEG,
+    "contact.max_components": Limit(ge=1, le=64),
+    "contact.n_samples": Limit(ge=1, le=1_000_000),
+    "contact.sigma_px": _POSITIVE,
+    "contact.min_pixels": _NONNEG,
+    "contact.max_fit_points": Limit(ge=1, le=10_000_000),
+    "contact.reg_covar": _NONNEG,
+    "contact.box_pad_px": _NONNEG,
+    "contact.tool_grow": _NONNEG,
+    "track.max_points": Limit(ge=1, le=100_000),
+    "track.win_size": Limit(ge=3, le=255),
+    "track.levels": Limit(ge=0, le=10),
+    "track.fb_threshold_px": _POSITIVE,
+    "track.min_points": _AT_LEAST_1,
+    "track.static_px": _NONNEG,
+    "track.device": _DEVICE,
+    "track.window_len": _AT_LEAST_1,
+    "track.chunk_len": _AT_LEAST_1,
+    "track.chunk_overlap": _NONNEG,
+    "track.compensate_min_deg": _NONNEG,
+    "fit.n_starts": Limit(ge=1, le=1000),
+    "fit.loss": Limit(choices=("linear", "soft_l1", "huber", "cauchy", "arctan")),  # scipy least_squares
+    "fit.f_scale_px": _POSITIVE,
+    "fit.a_max_frac": _POSITIVE,
+    "fit.b_max_frac": _POSITIVE,
+    "fit.noise_floor_px": _NONNEG,
+    "fit.min_rotation_frac": _NONNEG,
+    "fit.max_nfev": Limit(ge=1, le=1_000_000),
+}
+
+
+def _classify_backends() -> list[str]:
+    from .stages.classify import registered_classifiers
+
+    return registered_classifiers()
+
+
+def _registry_names(kind: str, *extra: str) -> Callable[[], list[str]]:
+    def names() -> list[str]:
+        from .backends.registry import registry
+
+        return [*extra, *registry(kind).names()]
+
+    return names
+
+
+# dotted key -> the backend names it may take (read from the registries when a config is loaded)
+BACKEND_KEYS: dict[str, Callable[[], list[str]]] = {
+    "classify.backend": _classify_backends,
+    "detect.backend": _registry_names("detector", "auto", "file"),
+    "segment.backend": _registry_names("segmenter"),
+    "track.backend": _registry_names("tracker"),
+}
+
+
+def _type_name(tp: Any) -> str:
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    args = [a for a in typing.get_args(tp) if a is not type(None)] or [tp]
+    return " or ".join(names.get(a, getattr(a, "__name__", str(a))) for a in args) + \
+        (" (or null)" if type(None) in typing.get_args(tp) else "")
+
+
+def _type_ok(tp: Any, value: Any) -> bool:
+    args = typing.get_args(tp)
+    if args:  # X | None
+        return any(_type_ok(a, value) for a in args)
+    if tp is type(None):
+        return value is None
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp is float:  # an int is a number too (kept as given: the config hash of existing runs)
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if tp is str:
+        return isinstance(value, str)
+    return True
+
+
+def _check_value(key: str, tp: Any, value: Any) -> None:
+    if not _type_ok(tp, value):
+        hint = ""
+        if str in (typing.get_args(tp) or (tp,)) and isinstance(value, (int, float)) and not isinstance(value, bool):
+            hint = f" (quote it to mean the name: {key}='\"{value}\"')"
+        raise ConfigError(f"{key}={value!r}: must be {_type_name(tp)}{hint}")
+    limit = LIMITS.get(key)
+    why = limit.problem(value) if limit is not None else None
+    if why:
+        raise ConfigError(f"{key}={value!r}: {why}")
+
+
+def _build(cls: type, data: dict[str, Any], where: str, check: bool = False) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls) if check else {}
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         if key not in fields:
@@ -190,37 +372,75 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
         sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
         if sub is not None and dataclasses.is_dataclass(sub):
             if not isinstance(value, dict):
-                raise ConfigError(f"config key {where}{key} must be a mapping")
-            kwargs[key] = _build(sub, value, f"{where}{key}.")
+                raise ConfigError(f"config key {where}{key} must be a mapping, got {value!r}")
+            kwargs[key] = _build(sub, value, f"{where}{key}.", check)
         else:
+            if check:
+                _check_value(f"{where}{key}", hints[key], value)
             kwargs[key] = value
     return cls(**kwargs)
 
 
+def validate_config(cfg: RunConfig) -> RunConfig:
+    """ConfigError (one line naming the key) for a value no stage can use: types, ranges and
+    choices (LIMITS), backend names (the registries), homography's OpenCV options."""
+    for key, names in BACKEND_KEYS.items():
+        section, name = key.split(".")
+        value = getattr(getattr(cfg, section), name)
+        known = names()
+        if value not in known:
+            raise ConfigError(f"{key}={value!r}: unknown backend; known: {sorted(known)}")
+    if cfg.track.chunk_overlap >= cfg.track.chunk_len:
+        raise ConfigError(f"track.chunk_overlap={cfg.track.chunk_overlap!r}: must be < track.chunk_len "
+                          f"({cfg.track.chunk_len})")
+    from .vision.homography import check_config
+
+    check_config(cfg.homography)
+    return cfg
+
+
 def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
     parts = dotted.split(".")
+    if not all(parts):
+        raise ConfigError(f"config key {dotted!r} is not a dotted name like frames.fps")
     node = tree
-    for p in parts[:-1]:
+    for i, p in enumerate(parts[:-1]):
         node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"config key {'.'.join(parts[:i + 1])} must be a mapping, got {node!r}")
     node[parts[-1]] = value
+
+
+def _read_yaml(p: Path) -> Any:
+    try:
+        return yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"{p}{where}: not valid YAML ({what})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read it ({e})") from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
     """Read a YAML preset (or the defaults) and apply dotted overrides like
-    {"homography.feature": "orb"}. Unknown keys are errors, not silently ignored."""
+    {"homography.feature": "orb"}. Unknown keys, a value of the wrong type, out of range or not
+    among the choices, and malformed YAML are ConfigErrors (one line), not silently used."""
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"config file not found: {p}")
-        loaded = yaml.safe_load(p.read_text()) or {}
+        loaded = _read_yaml(p) or {}
         if not isinstance(loaded, dict):
             raise ConfigError(f"{p}: top level must be a mapping")
         data = loaded
     for k, v in (overrides or {}).items():
         _set_dotted(data, k, v)
-    return _build(RunConfig, data, "")
+    return validate_config(_build(RunConfig, data, "", check=True))
 
 
 def config_from_dict(data: dict[str, Any]) -> RunConfig:
+    """The config stored in a run folder, as it was written (load_config checked it then)."""
     return _build(RunConfig, data, "")

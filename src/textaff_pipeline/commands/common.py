@@ -24,7 +24,10 @@ def parse_sets(sets: list[str], flag: str = "--set") -> dict[str, Any]:
         if "=" not in s:
             fail(f"{flag} expects key=value, got {s!r}")
         k, v = s.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        try:
+            out[k.strip()] = yaml.safe_load(v)
+        except yaml.YAMLError as e:
+            fail(f"{flag} {k.strip()}: {v!r} is not a YAML value ({getattr(e, 'problem', None) or e})")
     return out
 
 

@@ -16,22 +16,26 @@ boxes come from the rendered masks.
     root = write_layout("out", n_clips=6, seed=0, layout="epic")   # files + ground_truth.jsonl
 
 Modules: spec (dataclasses, vocabulary), sample (random_spec), render (render_clip),
-sprites / textures (pictures), masks (boxes, RLE), video_io (PyAV / JPEG writers),
+realism (the options that make clips behave like real footage: fast motion, motion blur,
+occlusion, exposure drift, JPEG, head shake; `preset("realistic")`), sprites / textures
+(pictures), masks (boxes, RLE), video_io (PyAV / JPEG writers),
 layouts (local / epic / ego4d folders).
 """
 
 from .layouts import GT_FILE, layouts, plan_clips, read_ground_truth, write_layout
 from .masks import mask_box, rle_decode, rle_encode
 from .render import ClipRenderer, RenderedClip, render_clip
+from .realism import PRESET_FPS, PRESETS, preset
 from .sample import SpecError, random_spec
-from .spec import (ACTIONS, MOTION_KINDS, ActionSpec, CameraPath, ClipSpec, HandSpec, MotionSpec, ObjectSpec,
-                   ToolSpec)
+from .spec import (ACTIONS, MOTION_KINDS, ActionSpec, CameraPath, ClipSpec, Effects, HandSpec, MotionSpec, ObjectSpec,
+                   Realism, ToolSpec)
 from .textures import OBJECT_TEXTURES, SCENE_TEXTURES, TEXTURELESS
 from .video_io import FrameFolderWriter, VideoWriter
 
 __all__ = [
-    "ACTIONS", "GT_FILE", "MOTION_KINDS", "OBJECT_TEXTURES", "SCENE_TEXTURES", "TEXTURELESS",
-    "ActionSpec", "CameraPath", "ClipRenderer", "ClipSpec", "FrameFolderWriter", "HandSpec", "MotionSpec",
-    "ObjectSpec", "RenderedClip", "SpecError", "ToolSpec", "VideoWriter", "layouts", "mask_box", "plan_clips",
-    "random_spec", "read_ground_truth", "render_clip", "rle_decode", "rle_encode", "write_layout",
+    "ACTIONS", "GT_FILE", "MOTION_KINDS", "OBJECT_TEXTURES", "PRESETS", "PRESET_FPS", "SCENE_TEXTURES", "TEXTURELESS",
+    "ActionSpec", "CameraPath", "ClipRenderer", "ClipSpec", "Effects", "FrameFolderWriter", "HandSpec", "MotionSpec",
+    "ObjectSpec", "Realism", "RenderedClip", "SpecError", "ToolSpec", "VideoWriter", "layouts", "mask_box",
+    "plan_clips", "preset", "random_spec", "read_ground_truth", "render_clip", "rle_decode", "rle_encode",
+    "write_layout",
 ]

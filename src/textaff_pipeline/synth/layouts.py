@@ -26,7 +26,7 @@ import csv
 import json
 import logging
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 from collections.abc import Callable, Iterable
@@ -35,7 +35,7 @@ import numpy as np
 
 from .render import render_clip
 from .sample import random_spec
-from .spec import MOTION_KINDS, ClipSpec
+from .spec import MOTION_KINDS, ClipSpec, Realism
 from .textures import SCENE_TEXTURES, TEXTURELESS
 from .video_io import FrameFolderWriter, VideoWriter
 
@@ -131,13 +131,15 @@ def _group_sizes(rng: np.random.Generator, n: int, per_video: int | None) -> lis
 def plan_clips(n_clips: int, seed: int, width: int, height: int, fps: float, *,
                clips_per_video: int | None = None, textureless: int = 0, motion: str | None = None,
                interaction: str | None = None, single_clip_videos: Iterable[int] = (),
-               directions: str = "uniform") -> list[list[ClipPlan]]:
+               directions: str = "uniform", realism: Realism | None = None) -> list[list[ClipPlan]]:
     """Draw the clips and group them into videos (lists of ClipPlan, one list per video).
 
     Motion kinds cycle rotation / translation / mixed over the clips and every clip whose
     index is 1 or 3 mod 5 is a tool clip, unless `motion` / `interaction` fix them. The last
     `textureless` clips get a textureless wall and a video of their own. Videos listed in
-    `single_clip_videos` (by position) hold one clip. `directions`: sample.random_spec's."""
+    `single_clip_videos` (by position) hold one clip. `directions`: sample.random_spec's.
+    `realism` (spec.Realism, default off) draws its numbers from a generator of its own per
+    clip, so the clips' other draws do not depend on it being on."""
     if n_clips < 1:
         raise ValueError("n_clips must be >= 1")
     if not 0 <= textureless <= n_clips:
@@ -162,7 +164,8 @@ def plan_clips(n_clips: int, seed: int, width: int, height: int, fps: float, *,
             kind = motion or MOTION_KINDS[i % len(MOTION_KINDS)]
             inter = interaction or ("tool" if i % 5 in (1, 3) else "hand")
             spec = random_spec(np.random.default_rng([seed, i]), width, height, fps, motion=kind,
-                               interaction=inter, scene=scene, directions=directions)
+                               interaction=inter, scene=scene, directions=directions, realism=realism,
+                               realism_rng=np.random.default_rng([seed, i, 0x16EA1]))
             plans.append(ClipPlan(i, spec))
             i += 1
         groups.append(plans)
@@ -450,7 +453,7 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
                  height: int = 256, fps: float = 30.0, *, clips_per_video: int | None = None,
                  textureless: int = 0, motion: str | None = None, interaction: str | None = None,
                  codec: str = "libx264", crf: int = 23, bitrate: int = 1_000_000, jpeg_quality: int = 80,
-                 directions: str = "uniform") -> Path:
+                 directions: str = "uniform", realism: Realism | None = None) -> Path:
     """Render `n_clips` synthetic clips into `out_dir` in `layout` (local | epic | ego4d) and
     write ground_truth.jsonl there. Same seed, same annotation and ground-truth bytes.
 
@@ -458,8 +461,11 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
     clips (the last ones, in one video of their own) show a textureless wall; motion /
     interaction: fix the motion kind / "hand" | "tool" for every clip; codec: "libx264"
     (quality `crf`) or "mpeg4" (`bitrate` bit/s); directions: "uniform" (each motion's direction
-    and rotation sense at random) or "verb" (they follow the verb: sample.random_spec). `out_dir`
-    must be empty or absent."""
+    and rotation sense at random) or "verb" (they follow the verb: sample.random_spec);
+    realism: spec.Realism (fast motion, blur, occlusion, exposure, JPEG, shake; default off),
+    its `jpeg` quality also used for a frame-folder video. `out_dir` must be empty or absent."""
+    realism = realism or Realism()
+    realism.check()
     if layout not in _LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; known: {', '.join(layouts())}")
     root = Path(out_dir)
@@ -470,10 +476,11 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
     groups = plan_clips(n_clips, seed, width, height, fps, clips_per_video=clips_per_video,
                         textureless=textureless, motion=motion, interaction=interaction,
                         single_clip_videos=lay.single_clip_videos,  # e.g. a short EPIC frame folder
-                        directions=directions)
+                        directions=directions, realism=realism)
     rng = np.random.default_rng([seed, 0x1D5])
     plans = lay.assign_ids(groups, rng, seed)
-    opts = LayoutOptions(seed, width, height, float(fps), codec, crf, bitrate, jpeg_quality)
+    opts = LayoutOptions(seed, width, height, float(fps), codec, crf, bitrate,
+                         realism.jpeg if realism.jpeg else jpeg_quality)
     gts = lay.write(root, plans, opts, rng)
     for gt in gts:
         gt["layout"] = layout
@@ -482,6 +489,8 @@ def write_layout(out_dir: str | Path, n_clips: int, seed: int, layout: str = "lo
             "n_clips": n_clips, "width": width, "height": height, "fps": float(fps), "codec": codec,
             "directions": directions,
             "videos": [p.video_id for p in plans]}
+    if realism.active:
+        info["realism"] = asdict(realism)
     (root / "synth_info.json").write_text(json.dumps(info, indent=1) + "\n", encoding="utf-8")
     log.info("wrote %d synthetic clips in %d videos (%s layout) to %s", n_clips, len(plans), layout, root)
     return root

@@ -6,12 +6,18 @@ world_to_frame(t_k) = camera homography (identity at t_obs). Until t_inter the o
 after it the object, the hand and the tool move rigidly by the paper's model (MotionSpec) for
 motion.duration_s, then rest again. The contact region is (hand mask, or tool mask for tool
 clips) ∩ (object box) in F_inter; its centroid mapped into F_obs is the trajectory's x0.
+
+A spec's image effects (spec.Effects, from spec.Realism; none by default) are applied to the
+composited frame only: motion blur averages renders at sub-frame times over the open shutter,
+centred on the frame's instant; then the exposure gain / gamma of that instant; then a JPEG
+round trip. Masks, boxes, detections and the ground truth are always those of the instant, so
+they stay exact.
 """
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import cv2
@@ -20,6 +26,7 @@ import numpy as np
 from ..vision.curve import CurveParams, curve_points
 from .geometry import apply_h, normalize_h, rigid_motion, rotate, scale, translate
 from .masks import mask_box, rle_encode
+from .realism import blur_samples, expose, jpeg_roundtrip
 from .spec import ClipSpec
 from .sprites import (FINGERTIP_ANCHOR, PALM_CENTER, WRIST_POINTS, Sprite, hand_sprite, object_sprite,
                       tool_sprite)
@@ -134,13 +141,7 @@ class ClipRenderer:
         self.tool_sprite = tool_sprite(spec.tool, spec.seed + 2) if spec.tool is not None else None
         o = spec.obj
         self.obj_rest = translate(*o.center) @ rotate(o.angle)  # object units -> world
-        # contact anchor on the object: the bottom edge at lateral offset u, `depth` inside it
-        u = float(np.clip(spec.hand.contact_u, -0.45, 0.45))
-        depth = spec.hand.depth
-        if o.shape == "ellipse":  # the ellipse's bottom rises away from the centre
-            depth += 0.5 * o.size[1] * (1.0 - np.sqrt(1.0 - (2 * u) ** 2))
-        local = np.array([u * o.size[0], 0.5 * o.size[1] - depth])
-        self.contact_target = apply_h(self.obj_rest, local[None])[0]  # (2,) world
+        self.contact_target = self._anchor()  # (2,) world
         self.grip_angle = o.angle + spec.hand.angle
         if spec.tool is None:
             self.hand_to_grip = translate(-FINGERTIP_ANCHOR[0], -FINGERTIP_ANCHOR[1])
@@ -150,6 +151,33 @@ class ClipRenderer:
         self.tool_to_grip = np.eye(3)
         self._motion_c: np.ndarray | None = None
         self._contact: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _anchor(self) -> np.ndarray:
+        """The contact anchor on the object (world): the bottom edge at lateral offset u,
+        `depth` inside it."""
+        o, hs = self.spec.obj, self.spec.hand
+        u = float(np.clip(hs.contact_u, -0.45, 0.45))
+        depth = hs.depth
+        if o.shape == "ellipse":  # the ellipse's bottom rises away from the centre
+            depth += 0.5 * o.size[1] * (1.0 - np.sqrt(1.0 - (2 * u) ** 2))
+        local = np.array([u * o.size[0], 0.5 * o.size[1] - depth])
+        return apply_h(self.obj_rest, local[None])[0]
+
+    def regrip(self, spec: ClipSpec) -> ClipRenderer:
+        """A renderer for `spec` that differs from this one's only in the hand's depth (how far
+        into the object it reaches): same pictures, a new contact."""
+        new = self.retarget(spec)
+        new.contact_target = new._anchor()
+        new._contact = None
+        return new
+
+    def covered_fraction(self, k: int) -> float:
+        """Share of the object's own (amodal) pixels in frame k that the hand, the tool or the
+        forearm cover."""
+        lay = self.layers(k)
+        obj = self._full_mask(lay["object"])
+        cover = self._full_mask(lay["hand"]) | self._full_mask(lay["tool"]) | self._full_mask(lay["arm"])
+        return float((obj & cover).sum() / max(1, int(obj.sum())))
 
     def retarget(self, spec: ClipSpec) -> ClipRenderer:
         """A renderer for `spec` that reuses this one's pictures and F_inter contact: only for
@@ -279,15 +307,51 @@ class ClipRenderer:
                                  borderMode=cv2.BORDER_REFLECT101)
         return bg.astype(np.float32)
 
-    def frame(self, k: int) -> tuple[np.ndarray, dict[str, _Layer | None]]:
-        """Frame k as (H, W, 3) uint8 RGB, with its layers (for masks)."""
-        img = self.background(k)
-        lay = self.layers(k)
+    def _frame_float(self, k: float) -> tuple[np.ndarray, dict[str, _Layer | None]]:
+        img = self.background(k)  # type: ignore[arg-type]  # every pose accepts sub-frame times
+        lay = self.layers(k)  # type: ignore[arg-type]
         for name in LAYERS:
             layer = lay[name]
             if layer is not None:
                 _composite(img, layer)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8), lay
+        return img, lay
+
+    def frame(self, k: int) -> tuple[np.ndarray, dict[str, _Layer | None]]:
+        """Frame k as (H, W, 3) uint8 RGB, with its layers (for masks), the clip's image effects
+        (spec.effects) applied: the layers are always those of the instant k."""
+        img, lay = self._frame_float(k)
+        fx = self.spec.effects
+        if not fx.any:
+            return np.clip(img + 0.5, 0, 255).astype(np.uint8), lay
+        if fx.shutter > 0:
+            img = self._shutter_average(k, img)
+        img = expose(img, fx, self.spec.frame_time(k))
+        return jpeg_roundtrip(np.clip(img + 0.5, 0, 255).astype(np.uint8), fx.jpeg_quality), lay
+
+    def smear_px(self, k: int, shutter: float) -> float:
+        """The largest distance any point of the object, the hand (and tool) or the view's
+        corners travels in the frame while the shutter is open around frame k."""
+        s = self.spec
+        a, b = k - 0.5 * shutter, k + 0.5 * shutter
+        corners = np.array([[0, 0], [s.width - 1, 0], [s.width - 1, s.height - 1], [0, s.height - 1]], float)
+        world = apply_h(np.linalg.inv(self.world_to_frame(k)), corners)
+        moves = [apply_h(self.world_to_frame(b), world) - apply_h(self.world_to_frame(a), world),  # type: ignore[arg-type]
+                 self.object_outline(b) - self.object_outline(a),  # type: ignore[arg-type]
+                 self.hand_outline(b) - self.hand_outline(a)]  # type: ignore[arg-type]
+        return float(max(np.linalg.norm(m, axis=1).max() for m in moves))
+
+    def _shutter_average(self, k: int, instant: np.ndarray) -> np.ndarray:
+        """Motion blur: the mean of renders at evenly spaced times over the open shutter
+        (k - shutter/2 .. k + shutter/2, in frames), so everything smears along its own motion
+        by shutter x its displacement per frame, centred on where it is at instant k."""
+        shutter = self.spec.effects.shutter
+        n = blur_samples(self.smear_px(k, shutter), shutter)
+        if n <= 1:
+            return instant
+        acc = np.zeros_like(instant)
+        for dt in np.linspace(-0.5 * shutter, 0.5 * shutter, n):
+            acc += self._frame_float(k + float(dt))[0]
+        return acc / n
 
 
 # ---------------------------------------------------------------------------- ground truth
@@ -402,6 +466,11 @@ def render_clip(spec: ClipSpec, clip_id: str = "clip", video_id: str = "video", 
         "verb": spec.action.verb,
         "noun": spec.action.noun,
     }
+    if spec.realism.active:  # only then: a clean clip's ground truth keeps its exact bytes
+        steps = np.linalg.norm(np.diff(traj_frame, axis=0), axis=1)  # (T-1,) px per frame
+        gt["realism"] = dict(asdict(spec.realism), measured={
+            "min_step_px": _r(steps.min(), 3), "median_step_px": _r(float(np.median(steps)), 3),
+            "covered_fraction_inter": _r(r.covered_fraction(fi), 4)})
     return RenderedClip(spec, frames, masks, detections, gt, hws, region, params)
 
 

@@ -10,9 +10,10 @@ from dataclasses import replace
 import numpy as np
 
 from .geometry import apply_h
+from .realism import draw_effects, shake_waves, with_shake
 from .render import ClipRenderer, scene_margin
 from .spec import (ACTIONS, DIRECTIONS, MOTION_KINDS, ActionSpec, CameraPath, Channel, ClipSpec, HandSpec, MotionSpec,
-                   ObjectSpec, ToolSpec, Wave)
+                   ObjectSpec, Realism, ToolSpec, Wave)
 from .textures import OBJECT_TEXTURES, SCENE_TEXTURES, TEXTURELESS
 
 log = logging.getLogger(__name__)
@@ -24,6 +25,7 @@ SLEEVES = ((40, 50, 90), (88, 90, 96), (45, 75, 55), (100, 36, 46), (32, 32, 36)
 MIN_CONTACT_PX = 30  # at 456x256; scaled with the image area
 REF_SIZE = (456, 256)
 HEADING_SPREAD = 0.35  # directions="verb": the translation direction is the verb's heading +- this (rad)
+FAST_SLACK = 1.12  # fast motion: the planned travel is this much more than motion_px x frames
 
 
 class SpecError(RuntimeError):
@@ -129,12 +131,26 @@ def _motion(rng: np.random.Generator, kind: str, k: float, x0: np.ndarray, cente
 def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, fps: float = 30.0, *,
                 motion: str | None = None, interaction: str | None = None, scene: str | None = None,
                 action: ActionSpec | None = None, span_s: tuple[float, float] = (1.0, 3.0),
-                directions: str = "uniform", max_tries: int = 60) -> ClipSpec:
+                directions: str = "uniform", realism: Realism | None = None,
+                realism_rng: np.random.Generator | None = None, max_tries: int = 60) -> ClipSpec:
     """Draw a feasible ClipSpec. `motion`: rotation | translation | mixed (default: the verb's);
     `interaction`: hand | tool (default: 35 % tool); `scene`: a texture name or "textureless";
     `span_s`: range of t_inter - t_obs in seconds; `directions`: uniform (the motion's direction
     and rotation sense at random) | verb (they follow the action's heading and turn, as "pull"
-    comes towards the wearer). Raises SpecError if nothing fits."""
+    comes towards the wearer). Raises SpecError if nothing fits.
+
+    `realism` (spec.Realism; default all off) makes the clip behave like real footage. Its own
+    random numbers come from `realism_rng` (default: a child spawned from `rng`, which leaves
+    `rng`'s draws as they were), so with every option off a seed gives exactly today's clip.
+    Fast motion (realism.motion_px) places the object so that its path fits the frame, lets it
+    run partly out of view after t_inter (its centre stays in), gives rotation clips a
+    translation (they become "mixed") and, with directions="verb", keeps the verb's heading
+    when the path fits, else the nearest heading that does."""
+    realism = realism or Realism()
+    realism.check()
+    xr = None
+    if realism.active:
+        xr = realism_rng if realism_rng is not None else rng.spawn(1)[0]
     if directions not in DIRECTIONS:
         raise ValueError(f"unknown directions {directions!r}; known: {', '.join(DIRECTIONS)}")
     if motion is not None and motion not in MOTION_KINDS:
@@ -153,10 +169,15 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
     fi = fo + max(1, int(round(_u(rng, *span_s) * fps)))
     n = fi + max(int(np.ceil(1.2 * fps)), int(round(_u(rng, 1.2, 1.6) * fps))) + 1
     t_obs = fo / fps
+    fast = realism.motion_px > 0
+    if fast:
+        _check_fast_fits(realism.motion_px, fps, width, height)
+    shake = shake_waves(xr, realism.shake, width, height) if xr is not None else ((), (), ())
+    effects = draw_effects(xr, realism, n / fps) if xr is not None else None
 
     strength = 1.0
     for _ in range(max_tries):
-        cam = random_camera(rng, width, height, strength)
+        cam = with_shake(random_camera(rng, width, height, strength), shake)
         if _camera_fits(cam, n, fps, t_obs, width, height):
             break
         strength *= 0.8
@@ -177,6 +198,16 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
             crop=(_u(rng, 0, 1), _u(rng, 0, 1)), tex_zoom=_u(rng, 0.5, 1.2),
             shape=("rect", "rounded", "ellipse")[int(rng.integers(3))], size=(ow, oh),
             center=(_u(rng, 0.3, 0.7) * width, _u(rng, 0.28, 0.5) * height), angle=_u(rng, -0.25, 0.25))
+        fast_phi = None
+        if fast:
+            assert xr is not None
+            placed = _fast_path(xr, obj, realism.motion_px * round(fps), width, height, k,
+                                act if directions == "verb" else None)
+            if placed is None:
+                log.debug("attempt %d: no heading lets a fast path fit the frame", attempt)
+                continue
+            obj = replace(obj, center=placed[0])
+            fast_phi = placed[1]
         tone = np.asarray(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))]) + rng.integers(-5, 6, size=3)
         hand = HandSpec(
             skin=tuple(int(v) for v in np.clip(tone, 0, 255)),
@@ -191,6 +222,13 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
                         scene_crop=(_u(rng, 0, 1), _u(rng, 0, 1)), scene_flip=bool(rng.random() < 0.5),
                         camera=cam, obj=obj, hand=hand, motion=dummy, action=act, tool=tool)
         r = ClipRenderer(spec)
+        if realism.occlude > 0 and tool is None:
+            deeper = _occlude(r, realism.occlude)
+            if deeper is None:
+                log.debug("attempt %d: the hand cannot cover %.0f %% of the object", attempt, 100 * realism.occlude)
+                continue
+            r = deeper
+            spec = r.spec
         region, x0 = r.contact()
         if region.sum() < min_px:
             log.debug("attempt %d: contact region of %d px is too small", attempt, int(region.sum()))
@@ -204,11 +242,14 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
             continue
         r = r.retarget(with_approach)
         mot = _fit_motion(r, rng, kind, k, x0, np.asarray(obj.center), max_tries,
-                          act if directions == "verb" else None)
+                          act if directions == "verb" else None,
+                          None if fast_phi is None else (realism.motion_px, fast_phi))
         if mot is None:
             log.debug("attempt %d: no %s motion keeps the object in view", attempt, kind)
             continue
-        return replace(with_approach, motion=mot)
+        if effects is None:
+            return replace(with_approach, motion=mot)
+        return replace(with_approach, motion=mot, effects=effects, realism=realism)
     raise SpecError(f"no feasible {kind} {act.interaction} clip found in {max_tries} tries")
 
 
@@ -233,17 +274,119 @@ def _with_approach(r: ClipRenderer, spec: ClipSpec, rng: np.random.Generator, k:
 
 
 def _fit_motion(r: ClipRenderer, rng: np.random.Generator, kind: str, k: float, x0: np.ndarray,
-                center: np.ndarray, max_tries: int, act: ActionSpec | None = None) -> MotionSpec | None:
+                center: np.ndarray, max_tries: int, act: ActionSpec | None = None,
+                fast: tuple[float, float] | None = None) -> MotionSpec | None:
     """Draw motion parameters until the object stays in view for the rest of the shot; shrink
-    the motion gradually when the draws keep failing."""
+    the motion gradually when the draws keep failing. `fast` = (px per frame, heading): the
+    translation is set along the heading, long enough that the contact point moves at least
+    that far in every frame of the motion window, and only the object's centre must stay in
+    view."""
     spec = r.spec
     shrink = 1.0
     for i in range(max_tries):
         mot = _motion(rng, kind, k, x0, center, shrink, act)
         rr = r.retarget(replace(spec, motion=mot))
-        if all(_in_view(rr.object_outline(j), spec.width, spec.height, 6 * k)
-               for j in range(spec.frame_inter + 1, spec.n_frames)):
+        if fast is not None:
+            quick = _speed_up(rr, mot, *fast)
+            if quick is not None and all(_in_view(apply_h(quick[0].world_to_frame(j) @ quick[0].object_pose(j),
+                                                          np.zeros((1, 2))), spec.width,
+                            spec.height, 8 * k) for j in range(spec.frame_inter + 1, spec.n_frames)):
+                return quick[1]
+        elif all(_in_view(rr.object_outline(j), spec.width, spec.height, 6 * k)
+                 for j in range(spec.frame_inter + 1, spec.n_frames)):
             return mot
         if i >= 10:
             shrink *= 0.93
     return None
+
+
+def _check_fast_fits(px: float, fps: float, width: int, height: int) -> None:
+    """ValueError when `px` per frame for the 1-s motion cannot fit the frame at all."""
+    travel = px * round(fps) * FAST_SLACK
+    room = 0.9 * float(np.hypot(width, height))
+    if travel > room:
+        raise ValueError(f"fast motion of {px:g} px/frame at {fps:g} fps travels {travel:.0f} px in the 1-s "
+                         f"motion window, more than a {width}x{height} frame holds; lower the fps (the "
+                         f"realistic preset uses 10) or the speed")
+
+
+def _contact_steps(r: ClipRenderer) -> np.ndarray:
+    """(T,) frame-pixel distance the contact point moves in each frame of the motion window."""
+    s = r.spec
+    x0 = r.contact()[1][None]
+    pts = np.stack([apply_h(r.world_to_frame(j) @ r.motion(j), x0)[0]
+                    for j in range(s.frame_inter, s.frame_inter + s.track_frames + 1)])
+    return np.linalg.norm(np.diff(pts, axis=0), axis=1)
+
+
+def _speed_up(r: ClipRenderer, mot: MotionSpec, px: float, phi: float) -> tuple[ClipRenderer, MotionSpec] | None:
+    """The motion with its translation along `phi`, long enough that every frame step of the
+    contact point (in frame pixels, camera included) is >= px. A rotation clip gains that
+    translation and becomes "mixed"."""
+    steps_n = max(1, r.spec.track_frames)
+    b = px * steps_n * FAST_SLACK + abs(mot.theta) * mot.a
+    kind = "mixed" if mot.kind == "rotation" else mot.kind
+    for _ in range(8):
+        m = replace(mot, kind=kind, b=float(b), phi=float(phi))
+        rr = r.retarget(replace(r.spec, motion=m))
+        steps = _contact_steps(rr)
+        if steps.min() >= px:
+            return rr, m
+        b *= 1.08
+    return None
+
+
+def _fast_path(rng: np.random.Generator, obj: ObjectSpec, travel: float, width: int, height: int, k: float,
+               act: ActionSpec | None) -> tuple[tuple[float, float], float] | None:
+    """Where the object rests and which way it goes, so that a straight run of `travel` x
+    FAST_SLACK px starts with the whole object in view and ends with its centre in view.
+    act=None: a uniform heading; else the verb's heading +- HEADING_SPREAD, turned towards
+    the nearest heading that fits when it does not."""
+    length = travel * FAST_SLACK
+    rad = 0.5 * float(np.hypot(*obj.size))
+    lo_s = np.array([rad + 10 * k, rad + 10 * k])
+    hi_s = np.array([width - 1 - rad - 10 * k, height - 1 - rad - 10 * k])
+    lo_e = np.array([16 * k, 16 * k])
+    hi_e = np.array([width - 1 - 16 * k, height - 1 - 16 * k])
+    if act is None:
+        cands = [_u(rng, -np.pi, np.pi) for _ in range(40)]
+    else:
+        base = act.heading + HEADING_SPREAD * _u(rng, -1.0, 1.0)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        cands = [base + side * sgn * d for d in np.arange(0.0, 1.45, 0.05) for sgn in (1.0, -1.0)]
+    for phi in cands:
+        d = length * np.array([np.cos(phi), np.sin(phi)])
+        lo = np.maximum(lo_s, lo_e - d)
+        hi = np.minimum(hi_s, hi_e - d)
+        if np.all(lo <= hi):
+            c = (_u(rng, lo[0], hi[0]), _u(rng, lo[1], hi[1]))
+            return c, float(np.arctan2(np.sin(phi), np.cos(phi)))
+    return None
+
+
+def _occlude(r: ClipRenderer, frac: float) -> ClipRenderer | None:
+    """The renderer with the hand reaching deeper into the object, just far enough that the
+    hand and forearm cover `frac` of the object's area at F_inter (None if they never do)."""
+    spec = r.spec
+    fi, hs = spec.frame_inter, spec.hand
+
+    def at(depth: float) -> ClipRenderer:
+        return r.regrip(replace(spec, hand=replace(hs, depth=float(depth))))
+
+    if r.covered_fraction(fi) >= frac:
+        return r
+    lo, hi = hs.depth, None
+    for d in np.linspace(hs.depth, hs.depth + 1.4 * spec.obj.size[1], 12)[1:]:
+        if at(d).covered_fraction(fi) >= frac:
+            hi = float(d)
+            break
+        lo = float(d)
+    if hi is None:
+        return None
+    for _ in range(7):
+        mid = 0.5 * (lo + hi)
+        if at(mid).covered_fraction(fi) >= frac:
+            hi = mid
+        else:
+            lo = mid
+    return at(hi)

@@ -139,6 +139,71 @@ class ActionSpec:
 
 
 @dataclass(frozen=True)
+class Realism:
+    """What makes a clip behave like real egocentric footage (`textaff synth --preset realistic`
+    or one flag each). The defaults are all off: a spec drawn with them is today's clean clip,
+    byte for byte. Each option reproduces one failure seen on real EPIC-KITCHENS clips:
+
+    - motion_px: the object (and the hand holding it) moves at least this many pixels per
+      frame, at the clip's fps, over the whole 1-s motion window -> the Lucas-Kanade tracker
+      losing the bottle on the real salt clip (20-30 px per frame at 10 fps, 456x256);
+    - motion_blur: each frame integrates the scene over `shutter` of the frame interval, so
+      the object, the hand and (with shake) the whole view smear along their own motion ->
+      corner features and LK on a blurred object;
+    - occlude: after the grasp the hand (fingers, then palm) covers this fraction of the
+      object's area (hand clips; a tool keeps its usual depth) -> fingers over the object,
+      tracked and contact points landing on fingers;
+    - exposure: a global gain / gamma drift over the clip of about this size (log gain), as
+      auto-exposure does -> the hand's colour model and appearance matching;
+    - jpeg: every frame goes through a JPEG round trip at this quality (and a frame folder is
+      written at it) -> blocky 8x8 artefacts that break corner features;
+    - shake: high-frequency head jitter of about this many pixels (2.5-7 Hz, translation and
+      roll) on top of the smooth camera path -> the homography chain on fast head motion.
+    The ground truth (contact, trajectory, homographies, masks) stays exact under all of them."""
+
+    motion_px: float = 0.0
+    motion_blur: bool = False
+    shutter: float = 0.5  # exposure time as a fraction of the frame interval (with motion_blur)
+    occlude: float = 0.0
+    exposure: float = 0.0
+    jpeg: int = 0  # 0 = no JPEG round trip; else quality 1..100
+    shake: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self != Realism(shutter=self.shutter)
+
+    def check(self) -> None:
+        """ValueError with a one-line reason for an option out of range."""
+        if not self.motion_px >= 0:
+            raise ValueError(f"motion_px must be >= 0, not {self.motion_px}")
+        if not 0 < self.shutter <= 1:
+            raise ValueError(f"shutter must be in (0, 1], not {self.shutter}")
+        if not 0 <= self.occlude <= 0.8:
+            raise ValueError(f"occlude must be a fraction in [0, 0.8], not {self.occlude}")
+        if not 0 <= self.exposure <= 1.5:
+            raise ValueError(f"exposure must be in [0, 1.5] (log gain), not {self.exposure}")
+        if not (self.jpeg == 0 or 1 <= self.jpeg <= 100):
+            raise ValueError(f"jpeg must be 0 (off) or a quality in 1..100, not {self.jpeg}")
+        if not 0 <= self.shake <= 20:
+            raise ValueError(f"shake must be in [0, 20] px, not {self.shake}")
+
+
+@dataclass(frozen=True)
+class Effects:
+    """The image effects of one clip, as drawn (render.py applies them): the defaults do nothing."""
+
+    shutter: float = 0.0  # exposure time in frame intervals; 0 = instantaneous (no motion blur)
+    log_gain: Channel = field(default_factory=Channel)  # exposure gain over time (s), log scale
+    log_gamma: Channel = field(default_factory=Channel)  # gamma over time, log scale
+    jpeg_quality: int = 0  # 0 = no JPEG round trip
+
+    @property
+    def any(self) -> bool:
+        return self != Effects()
+
+
+@dataclass(frozen=True)
 class ClipSpec:
     """One clip (one shot of a video): frame counts and every parameter of the scene."""
 
@@ -159,6 +224,8 @@ class ClipSpec:
     motion: MotionSpec
     action: ActionSpec
     tool: ToolSpec | None = None
+    effects: Effects = field(default_factory=Effects)  # image effects (render.py); default: none
+    realism: Realism = field(default_factory=Realism)  # the options the spec was drawn with (a record)
 
     @property
     def interaction(self) -> str:
