@@ -47,8 +47,10 @@ class ClassifyConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
-    backend: str = "auto"  # "auto" (the source's detections file, else "offline") | "file" |
-    # "offline" (backends/offline_detector.py: colour + motion, no model) | "doh" (run 100DOH)
+    backend: str = "auto"  # "auto" (the source's detections file, else "hands" when the hand
+    # model is installed, else "offline") | "file" | "hands" (backends/hand_detector.py: a
+    # pretrained hand model + the object moving with it) | "offline" (backends/offline_detector.py:
+    # colour + motion, no model) | "doh" (run 100DOH)
     hand_threshold: float = 0.5
     object_threshold: float = 0.5
     doh_repo: str | None = None  # 100DOH: path of a built hand_object_detector checkout
@@ -57,6 +59,10 @@ class DetectConfig:
     device: str = "cpu"
     offline_scale: float = 0.5  # offline detector: analysis size / frame size
     offline_max_hands: int = 2  # offline detector: at most this many hands per frame
+    hand_mode: str = "image"  # hand model: "image" (every frame on its own) | "video" (tracked)
+    hand_complexity: int = 0  # hand model: 0 lite, 1 full
+    hand_upscale: float = 1.5  # hand model: frames enlarged by this before the model (small hands)
+    hand_min_confidence: float = 0.5  # hand model: palm detection confidence
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,8 @@ class TrackConfig:
     cotracker_v2: bool = False
     compensate_motion: bool = True  # LK: undo each frame's similarity motion, track the remainder
     compensate_min_deg: float = 0.25  # ... when it turns (or zooms by the same arc) at least this
+    hand_guide: bool = True  # a hand with landmarks: its motion guides the tracker (stages/track.py)
+    hand_disagree_frac: float = 0.6  # flag a track the hand's motion contradicts by this x hand scale
 
 
 @dataclass(frozen=True)

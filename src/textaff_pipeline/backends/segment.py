@@ -68,18 +68,24 @@ class OfflineSegmenter:
         return None
 
     def segment(self, rgb: np.ndarray, text: str, hint_box: Box | None,
-                hand_box: Box | None = None, object_box: Box | None = None) -> np.ndarray:
+                hand_box: Box | None = None, object_box: Box | None = None,
+                landmarks: np.ndarray | None = None) -> np.ndarray:
         """rgb (H, W, 3) uint8; hint_box: the hand's box, or for tools the tool's or hand's box
         (required); hand_box: the interacting hand's box, for tool prompts; object_box: the
         target's box — the mask is then refined by the clip's own colours
         (vision.contact.refine_by_colour): for hands, skin pixels must match the hand's colours
         learned in the hand box outside the object box; for tools, pixels inside the object box
-        must look more like the tool box outside it than like the object.
+        must look more like the tool box outside it than like the object. landmarks (21, 2): a
+        hand model's landmarks of the hand; for hand prompts the mask is then the hand's
+        silhouette from them (vision.handpose.hand_mask: palm and finger capsules), its thin core
+        kept and its wider rim refined by the core's own colours against the object's.
         -> (H, W) bool"""
         if hint_box is None:
             raise ValueError("offline segmentation needs the hand box (hint_box)")
         from ..vision.contact import refine_by_colour, skin_mask
 
+        if landmarks is not None and is_hand_prompt(text):
+            return landmark_hand_mask(rgb, np.asarray(landmarks, dtype=np.float64), object_box)
         skin = skin_mask(rgb)  # (H, W) bool
         if is_hand_prompt(text):
             hand = skin & box_region(skin.shape, hint_box)
@@ -94,6 +100,22 @@ class OfflineSegmenter:
         # inside the object box, keep the pixels that look like the tool's part outside it
         obj = box_region(skin.shape, object_box)
         return (tool & ~obj) | refine_by_colour(rgb, tool & obj, tool & ~obj, obj & ~tool, max_d2=None)
+
+
+def landmark_hand_mask(rgb: np.ndarray, landmarks: np.ndarray, object_box: Box | None,
+                       core_frac: float = 0.12, rim_frac: float = 0.32) -> np.ndarray:
+    """The hand from its 21 landmarks: the silhouette core_frac x the hand's scale wide is hand
+    for sure; the pixels of the wider (rim_frac) silhouette are kept when their colour matches the
+    core's better than the object's (the object box outside the silhouette).
+    rgb (H, W, 3) uint8, landmarks (21, 2) -> (H, W) bool."""
+    from ..vision.contact import refine_by_colour
+    from ..vision.handpose import hand_mask
+
+    shape = rgb.shape[:2]
+    core = hand_mask(landmarks, shape, width_frac=core_frac)
+    rim = hand_mask(landmarks, shape, width_frac=rim_frac)
+    other = None if object_box is None else box_region(shape, object_box) & ~rim
+    return core | refine_by_colour(rgb, rim & ~core, core, other)
 
 
 # ---------------------------------------------------------------------------------------------

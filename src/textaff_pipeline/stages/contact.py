@@ -4,7 +4,9 @@ F_obs, a GMM fitted to it, points sampled and blurred into a heatmap (vision/con
 The hand or tool mask comes from the segmenter named by `segment.backend` (backends/segment.py),
 given a hint box: the hand box for hands; for tools the held tool's detected box (the object
 other than the target that overlaps the hand box), or, when none is detected, the hand box grown
-by `contact.tool_grow` on each side. "offline" (default) segments skin pixels inside the hint box
+by `contact.tool_grow` on each side. A hand found by a hand model (detector "hands") brings its
+21 landmarks: the offline segmenter then takes the hand's silhouette from them (palm and finger
+segments, refined by the clip's own hand colours), as the paper takes Lang-SAM's hand mask. "offline" (default) segments skin pixels inside the hint box
 for hands and, for tools, the hint box minus the hand's skin pixels (a tool has no fixed colour,
 and a wooden one passes the skin rule); "langsam" is
 the paper's Lang-SAM, prompted with "hand" or the tool's name (local checkpoints).
@@ -12,6 +14,7 @@ the paper's Lang-SAM, prompted with "hand" or the tool's name (local checkpoints
 
 from __future__ import annotations
 
+import inspect
 from typing import Sequence
 
 import numpy as np
@@ -20,6 +23,7 @@ from ..types import ClipError, ClipRef, ClipState
 from ..backends.registry import create_from_config
 from ..backends.segment import grow_box
 from ..vision.contact import contact_heatmap, contact_region
+from ..vision.handpose import interacting_hand
 from .base import StageContext
 
 
@@ -31,6 +35,10 @@ class ContactStage:
         self.cfg = ctx.config.contact
         # the tool hint is grown here (when no tool box is detected), not in the segmenter
         self.segmenter = create_from_config("segmenter", ctx.config.segment, tool_grow=0.0)
+        try:
+            self._takes_landmarks = "landmarks" in inspect.signature(self.segmenter.segment).parameters
+        except (TypeError, ValueError):
+            self._takes_landmarks = False
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -44,8 +52,12 @@ class ContactStage:
             hint = state.tool_box or grow_box(state.hand_box, cfg.tool_grow)
         else:
             prompt, hint = "hand", state.hand_box
+        extra = {}
+        hand = interacting_hand(state)
+        if hand is not None and hand.landmarks is not None and self._takes_landmarks:
+            extra["landmarks"] = hand.landmark_array()  # (21, 2)
         region_src = self.segmenter.segment(rgb, prompt, hint, hand_box=state.hand_box,
-                                            object_box=state.object_box)  # (H, W) bool
+                                            object_box=state.object_box, **extra)  # (H, W) bool
         state.hand_mask = region_src
         region = contact_region(region_src, state.object_box, cfg.box_pad_px)  # (H, W) bool
         n = int(region.sum())

@@ -27,21 +27,11 @@ import numpy as np
 
 from ..backends.registry import create_from_config
 from ..types import ClipError, ClipRef, ClipState, Hand
-from ..vision.handpose import apply_similarity, hand_scale, similarity_between
+from ..vision.handpose import apply_similarity, hand_scale, interacting_hand, similarity_between
 from ..vision.homography import project_points
 from ..vision.masks import box_region
 from ..vision.track import contact_point_motion, select_track_points
 from .base import StageContext
-
-
-def interacting_hand(state: ClipState) -> Hand | None:
-    """The detected Hand in F_inter whose box is the interacting one (None if not found)."""
-    if state.hand_box is None or not state.detections:
-        return None
-    for h in state.detections[state.i_inter].hands:
-        if h.box == state.hand_box:
-            return h
-    return None
 
 
 def hand_motions(state: ClipState, hand: Hand, ti: int, te: int) -> list[np.ndarray | None]:

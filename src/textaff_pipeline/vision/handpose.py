@@ -15,7 +15,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ..types import Box
+from ..types import Box, ClipState, Hand
 
 N_LANDMARKS = 21
 WRIST = 0
@@ -165,3 +165,13 @@ def link_hands(per_frame: Sequence[Sequence[HandPose]], max_jump_frac: float = 1
                     interp[k] = True
         out.append(HandTrack(side, poses, interp))
     return out
+
+
+def interacting_hand(state: ClipState) -> Hand | None:
+    """The detected Hand in F_inter whose box is the clip's interacting hand (None if none)."""
+    if state.hand_box is None or not state.detections:
+        return None
+    for h in state.detections[state.i_inter].hands:
+        if h.box == state.hand_box:
+            return h
+    return None
