@@ -3,10 +3,13 @@ manifest of shards, and the frozen clip refs the workers read."""
 
 from __future__ import annotations
 
+import fcntl
 import logging
+import os
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -48,31 +51,123 @@ def _identity(cfg: RunConfig, spec: BuildSpec) -> dict[str, Any]:
 
 def open_run(out: str | Path, cfg: RunConfig, spec: BuildSpec) -> tuple[RunLayout, str, bool]:
     """Create the run folder, or check that an existing one was made with the same config and
-    source. Returns (layout, config hash, created)."""
+    source. Returns (layout, config hash, created).
+
+    Creating is exclusive and all or nothing: under the folder's creation lock (a blocking flock
+    on locks/create.lock) the source is read, then clips.parquet, manifest.parquet and, last,
+    config.yaml are written, so a config.yaml means a complete run. A second build racing into the
+    same folder waits for the lock, then meets the first one's config.yaml: refused (RunMismatch)
+    if its settings differ, resumed if they are the same. A creation that fails (a bad source:
+    SourceError; a write error such as a full disk: RunCreateError) removes what it wrote, and the
+    folder itself if it made it, so a rerun starts clean."""
     layout = RunLayout(Path(out))
     config_hash = cfg.hash()
-    if layout.config.is_file():
-        doc = yaml.safe_load(layout.config.read_text())
-        old = {"config": doc.get("config"), "build": doc.get("build")}
-        if doc.get("config_hash") != config_hash or old != _identity(cfg, spec):
-            diffs = _diff(old, _identity(cfg, spec))
-            raise RunMismatch(
-                f"{layout.root} was built with a different config or source ({'; '.join(diffs[:5])}); "
-                "use a new --out folder, or rerun with the original settings")
+    if layout.config.is_file() and layout.manifest.is_file():  # a complete run: nothing to create
+        _check_same(layout, cfg, spec, config_hash)
+        _make_dirs(layout)
+        return layout, config_hash, False
+    made_root = not layout.root.exists()
+    with _creation_lock(layout):
+        written: list[Path] = []
+        try:
+            created = _create_locked(layout, cfg, spec, config_hash, written)
+        except BaseException:
+            _undo_creation(layout, written, made_root)  # still under the lock: no other creator's files
+            raise
+    _make_dirs(layout)
+    return layout, config_hash, created
+
+
+class RunCreateError(RuntimeError):
+    """The run folder could not be written (a full disk, no permission); what this attempt wrote
+    is removed again."""
+
+
+def _write_error(layout: RunLayout, e: OSError) -> RunCreateError:
+    return RunCreateError(f"{layout.root}: could not create the run folder ({e.strerror or e}); "
+                          "nothing of it was kept: fix that and rerun the same command")
+
+
+def _check_same(layout: RunLayout, cfg: RunConfig, spec: BuildSpec, config_hash: str) -> None:
+    doc = yaml.safe_load(layout.config.read_text())
+    old = {"config": doc.get("config"), "build": doc.get("build")}
+    if doc.get("config_hash") != config_hash or old != _identity(cfg, spec):
+        diffs = _diff(old, _identity(cfg, spec))
+        raise RunMismatch(
+            f"{layout.root} was built with a different config or source ({'; '.join(diffs[:5])}); "
+            "use a new --out folder, or rerun with the original settings")
+
+
+def _create_locked(layout: RunLayout, cfg: RunConfig, spec: BuildSpec, config_hash: str,
+                   written: list[Path]) -> bool:
+    """The creation itself, under the creation lock; appends each file it writes to `written`.
+    Returns whether it wrote config.yaml (a run folder from before config.yaml came last may
+    have one but no manifest: then only the manifest is frozen)."""
+    has_config = layout.config.is_file()
+    if has_config:  # another build created it while we waited, or a folder of an older version
+        _check_same(layout, cfg, spec, config_hash)
+        if layout.manifest.is_file():
+            return False
     # the source is read and validated before anything is written
-    refs = None if layout.manifest.is_file() else _source_refs(spec)
-    if refs is not None and not refs:
+    refs = _source_refs(spec)
+    if not refs:
         raise SourceError(f"{spec.root}: the {spec.source} source lists no clips"
                           + (" (--limit 0)" if spec.limit == 0 else "") + "; nothing was written")
-    created = not layout.config.is_file()
-    if created:
-        layout.root.mkdir(parents=True, exist_ok=True)
-        doc = {"textaff_version": __version__, "config_hash": config_hash, **_identity(cfg, spec)}
-        write_text(layout.config, yaml.safe_dump(doc, sort_keys=True))
-    layout.make_dirs()
-    if refs is not None:
-        _freeze_manifest(layout, cfg, refs)
-    return layout, config_hash, created
+    try:
+        _freeze_manifest(layout, cfg, refs, written)
+        if not has_config:  # last: its presence means the run folder is complete
+            doc = {"textaff_version": __version__, "config_hash": config_hash, **_identity(cfg, spec)}
+            written.append(layout.config)
+            write_text(layout.config, yaml.safe_dump(doc, sort_keys=True))
+    except OSError as e:
+        raise _write_error(layout, e) from e
+    return not has_config
+
+
+def _make_dirs(layout: RunLayout) -> None:
+    try:
+        layout.make_dirs()
+    except OSError as e:
+        raise _write_error(layout, e) from e
+
+
+@contextmanager
+def _creation_lock(layout: RunLayout) -> Iterator[None]:
+    """A blocking exclusive flock on locks/create.lock (made with the folder if need be). A lock
+    file a failed creator unlinked while we waited is no lock: then take the new one."""
+    path = layout.locks_dir / CREATE_LOCK
+    while True:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        except OSError as e:
+            raise _write_error(layout, e) from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                current = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                current = False
+            if current:
+                yield
+                return
+        finally:
+            os.close(fd)
+
+
+CREATE_LOCK = "create.lock"
+
+
+def _undo_creation(layout: RunLayout, written: list[Path], made_root: bool) -> None:
+    """Remove what a failed creation wrote, its lock file, and the folder if it made it."""
+    for p in reversed(written):
+        p.unlink(missing_ok=True)
+    (layout.locks_dir / CREATE_LOCK).unlink(missing_ok=True)  # a creator waiting on it takes a new one
+    for d in (layout.locks_dir, layout.root) if made_root else (layout.locks_dir,):
+        try:
+            d.rmdir()
+        except OSError:  # not empty (other files): leave it
+            pass
 
 
 def _source_refs(spec: BuildSpec) -> list:
@@ -135,12 +230,15 @@ def extend_run(layout: RunLayout, cfg: RunConfig, spec: BuildSpec) -> Extension:
     return Extension(len(new), sorted(set(shard_ids)))
 
 
-def _freeze_manifest(layout: RunLayout, cfg: RunConfig, refs: list) -> None:
+def _freeze_manifest(layout: RunLayout, cfg: RunConfig, refs: list, written: list[Path] | None = None) -> None:
     from .executors.packing import pack_shards
 
     shard_ids = pack_shards(refs, cfg, cfg.shard_max_cost)
+    written = [] if written is None else written
     # clips.parquet first: the manifest's presence means both are complete.
+    written.append(layout.clips)
     write_table(refs_table(refs), layout.clips)
+    written.append(layout.manifest)
     write_table(pa.table({"shard_id": pa.array(shard_ids, pa.int32()),
                           "clip_id": pa.array([r.clip_id for r in refs], pa.string())}), layout.manifest)
     log.info("manifest frozen: %d clips in %d shards", len(refs), len(set(shard_ids)))

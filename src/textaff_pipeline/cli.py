@@ -11,7 +11,7 @@ from typing import Any, Optional
 
 import typer
 
-from .commands.common import config_or_fail, fail, parse_sets, setup_logging, source_clips_or_fail
+from .commands.common import config_or_fail, fail, parse_sets, refuse_unreadable, setup_logging, source_clips_or_fail
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
@@ -79,7 +79,7 @@ def build(
     _setup_logging(verbose)
     from tqdm import tqdm
 
-    from .build import BuildSpec, ExtendRefused, RunMismatch, extend_run, new_source_clips, open_run
+    from .build import BuildSpec, ExtendRefused, RunCreateError, RunMismatch, extend_run, new_source_clips, open_run
     from .config import ConfigError, load_config
     from .io.debug import DebugPolicy
     from .passes import PassError, check_pass_name, describe_pass, pending_for
@@ -108,7 +108,7 @@ def build(
     spec = BuildSpec(source=source, root=str(root.resolve()), source_options=opts, limit=limit)
     try:
         layout, chash, created = open_run(out, cfg, spec)
-    except (RunMismatch, SourceError, KeyError, FileNotFoundError) as e:
+    except (RunMismatch, RunCreateError, SourceError, KeyError, FileNotFoundError) as e:
         _fail(str(e).strip("'\""))
     if extend and not created:
         try:
@@ -128,9 +128,13 @@ def build(
             typer.echo(f"note: the source now lists {len(new)} clip(s) this run does not have (its clips were "
                        "frozen at first launch); rerun this command with --extend to add them as new shards",
                        err=True)
-    write_debug_policy(layout, policy)
+    try:
+        write_debug_policy(layout, policy)
+    except OSError as e:
+        _fail(f"{layout.root}: could not write {e.filename or 'the debug policy'} ({e.strerror or e})")
     pending = pending_for(layout, cfg, chash, pass_)
     st = run_status(layout, chash)
+    refuse_unreadable(st, layout.root)
     todo = st.clips_total - st.clips_ok - st.clips_failed
     typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
                f"{len(pending)} unit(s) pending" + ("" if pass_ == "all" else f"; {describe_pass(cfg, pass_)}"))
@@ -151,6 +155,7 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
            as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
     """Shards done/pending/failed and clips ok/failed by stage, read from the run folder alone."""
     from .executors.base import pid_alive, read_progress
+    from .io.integrity import RunFileError
     from .io.layout import RunLayout
     from .runner import load_run_config
     from .state import run_status
@@ -159,7 +164,10 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
     if not layout.config.is_file():
         _fail(f"{run} is not a run folder (no config.yaml)")
     _, chash = load_run_config(layout)
-    st = run_status(layout, chash)
+    try:
+        st = run_status(layout, chash)
+    except RunFileError as e:
+        _fail(str(e))
     doc = {
         "run": str(run), "config_hash": chash,
         "shards": {"total": st.shards_total, "done": st.shards_done,
@@ -170,12 +178,15 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
                   "pending": st.clips_pending},
         "failed_by_stage": st.failed_by_stage, "failed_by_type": st.failed_by_type,
+        "unreadable": st.unreadable,
         "running": [{"unit": p.unit, "executor": p.executor, "host": p.host, "pid": p.pid, "job_id": p.job_id,
                      "clips_done": p.clips_done, "seconds_since_update": round(time.time() - p.updated_at),
                      "alive": pid_alive(p)} for p in read_progress(run)],
     }
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
+        if st.unreadable:
+            raise typer.Exit(1)
         return
     typer.echo(f"run {run}  (config {chash})")
     typer.echo(f"shards: {doc['shards']['done']}/{doc['shards']['total']} done, "
@@ -195,6 +206,10 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         gone = " - worker gone, unit pending" if r["alive"] is False else ""
         typer.echo(f"running: {r['unit']} on {r['host']}{job}: {r['clips_done']} clip(s), "
                    f"updated {r['seconds_since_update']} s ago{gone}")
+    for line in st.unreadable:  # their clips count as pending above
+        typer.echo(f"unreadable: {line}", err=True)
+    if st.unreadable:
+        raise typer.Exit(1)
 
 
 @app.command("retry-failed")
@@ -207,6 +222,7 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
     """Re-run only the clips that failed in their latest attempt, as a new pass (finished files
     are never edited)."""
     _setup_logging(verbose)
+    from .io.integrity import RunFileError
     from .io.layout import RunLayout
     from .runner import load_run_config
     from .state import plan_retry, run_status
@@ -216,7 +232,10 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
     if not layout.config.is_file():
         _fail(f"{run} is not a run folder (no config.yaml)")
     _, chash = load_run_config(layout)
-    units = plan_retry(layout, chash)
+    try:
+        units = plan_retry(layout, chash)
+    except RunFileError as e:
+        _fail(str(e))
     if not units:
         typer.echo("no failed clips to retry")
         return

@@ -26,6 +26,9 @@ decoded at once): the (shard, row group) units are dealt round-robin over
 `world_size` for distributed training are passed in, never read from the environment), so every
 row is read exactly once per epoch and memory does not grow with the number of shards.
 `TupleIndexDataset` is the map-style variant (random access; keeps one row group cached).
+Every shard is checked against its done marker: its size whenever its footer is read, its sha256
+the first time a process reads rows from it (io/integrity.py); a damaged or truncated one raises
+`RunFileError` naming the file and the remedy (`textaff verify RUN --repair`).
 
 Splits: `split="train"` keeps the rows whose video falls in that split by a stable hash of
 `video_id` (`split_of`, fractions `DEFAULT_SPLITS`), so no video is in two splits (the paper
@@ -46,14 +49,17 @@ from typing import Any, Collection, Iterator, Mapping, Sequence
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 from torch.utils.data import Dataset, IterableDataset, default_collate, get_worker_info
 
+from .io import integrity
+from .io.integrity import RunFileError, arrow_why, repair_remedy
 from .io.layout import RunLayout
 from .io.parquet import decode_heatmap, decode_image
 from .runner import load_run_config
-from .state import done_units
+from .state import done_marker, done_units
 from .vision.curve import CurveParams
 from .vision.encoding import encode
 
@@ -182,11 +188,26 @@ class _RowFilter:
         return self.split is None or split_of(video_id, self.fractions, self.seed) == self.split
 
 
-def _units(paths: Sequence[Path]) -> list[tuple[str, int, int]]:
+def _open(run_dir: Path, path: str | Path, full: bool) -> pq.ParquetFile:
+    """A done shard's ParquetFile, checked against its unit's marker (size; with `full` sha256)."""
+    layout = RunLayout(Path(run_dir))
+    return integrity.open_parquet(layout.root, done_marker(layout, Path(path).stem), layout.shard(Path(path).stem),
+                                  full=full)
+
+
+def _rows_of(run_dir: Path, path: str | Path, read: Any) -> Any:
+    """read() of a checked shard, its Arrow errors as one RunFileError line."""
+    try:
+        return read()
+    except (pa.ArrowException, OSError) as e:
+        raise RunFileError(Path(path), arrow_why(e), repair_remedy(Path(run_dir))) from e
+
+
+def _units(run_dir: Path, paths: Sequence[Path]) -> list[tuple[str, int, int]]:
     """(file, row group, rows) of every row group of the files (reads the footers only)."""
     out = []
     for p in paths:
-        md = pq.ParquetFile(p).metadata
+        md = _open(run_dir, p, full=False).metadata
         out += [(str(p), g, md.row_group(g).num_rows) for g in range(md.num_row_groups)]
     return out
 
@@ -230,7 +251,7 @@ class TupleDataset(IterableDataset):
 
     def units(self) -> list[tuple[str, int, int]]:
         """(file, row group, rows) of every unit this epoch, in reading order (before dealing)."""
-        units = _units(done_shards(self.run_dir))
+        units = _units(self.run_dir, done_shards(self.run_dir))
         if self.shuffle:  # the same permutation in every worker: the deal stays disjoint
             order = np.random.default_rng([self.seed, self.epoch]).permutation(len(units))
             units = [units[i] for i in order]
@@ -245,8 +266,12 @@ class TupleDataset(IterableDataset):
     def __iter__(self) -> Iterator[dict[str, Any]]:
         rng = np.random.default_rng([self.seed, self.epoch, self.rank, 7919])
         for path, group, _ in self._my_units():
-            pf = pq.ParquetFile(path)
-            for batch in pf.iter_batches(batch_size=self.batch_rows, row_groups=[group], columns=list(COLUMNS)):
+            pf = _open(self.run_dir, path, full=True)
+            batches = pf.iter_batches(batch_size=self.batch_rows, row_groups=[group], columns=list(COLUMNS))
+            while True:
+                batch = _rows_of(self.run_dir, path, lambda: next(batches, None))
+                if batch is None:
+                    break
                 rows = batch.to_pylist()
                 if self.shuffle:
                     rows = [rows[i] for i in rng.permutation(len(rows))]
@@ -257,8 +282,10 @@ class TupleDataset(IterableDataset):
     def count(self) -> int:
         """Rows this dataset yields per epoch over all readers (reads two small columns)."""
         n = 0
+        layout = RunLayout(self.run_dir)
         for p in done_shards(self.run_dir):
-            t = pq.read_table(p, columns=list(FILTER_COLUMNS)).to_pydict()
+            t = integrity.read_table(layout.root, done_marker(layout, p.stem), p,
+                                     columns=list(FILTER_COLUMNS)).to_pydict()
             n += sum(self.filter.keep(c, v) for c, v in zip(t["clip_id"], t["video_id"]))
         return n
 
@@ -289,9 +316,9 @@ class TupleIndexDataset(Dataset):
         self._rows: list[np.ndarray] = []  # per group: kept row positions (K,)
         starts = [0]
         for path in done_shards(self.run_dir):
-            pf = pq.ParquetFile(path)
+            pf = _open(self.run_dir, path, full=False)
             for g in range(pf.metadata.num_row_groups):
-                t = pf.read_row_group(g, columns=list(FILTER_COLUMNS)).to_pydict()
+                t = _rows_of(self.run_dir, path, lambda: pf.read_row_group(g, columns=list(FILTER_COLUMNS))).to_pydict()
                 keep = np.array([k for k, (c, v) in enumerate(zip(t["clip_id"], t["video_id"])) if flt.keep(c, v)],
                                 dtype=np.int64)
                 self._groups.append((str(path), g))
@@ -313,7 +340,9 @@ class TupleIndexDataset(Dataset):
         g = bisect.bisect_right(self._starts, i) - 1
         key = self._groups[g]
         if key != self._cache_key:
-            self._cache = pq.ParquetFile(key[0]).read_row_group(key[1], columns=list(COLUMNS)).to_pylist()
+            pf = _open(self.run_dir, key[0], full=True)
+            self._cache = _rows_of(self.run_dir, key[0],
+                                   lambda: pf.read_row_group(key[1], columns=list(COLUMNS))).to_pylist()
             self._cache_key = key
         row = self._cache[int(self._rows[g][i - self._starts[g]])]
         return decode_tuple(row, self.size, self.a_max_frac, self.b_max_frac)

@@ -28,6 +28,7 @@ import yaml
 
 from .config import RunConfig, config_from_dict
 from .io.atomic import TMP_PREFIX, write_json
+from .io.integrity import file_sizes, sha256_file
 from .io.layout import RunLayout
 from .io.parquet import errors_table, row_from_state, tuples_table, write_table
 from .stages import build_stages
@@ -266,7 +267,8 @@ def run_unit(run_dir: str | Path, unit_name: str,
             stats = _stats(unit, n, rows, errors, stage_fail, stage_time, t_start)
             write_json(pass_marker_path(layout, unit.name, CPU), {
                 "unit": unit.name, "pass": CPU, "stages": list(up.stages), "rows": len(rows), "errors": len(errors),
-                "config_hash": config_hash, "checksums": _checksums(layout, state_p, err_p), "stats": stats,
+                "config_hash": config_hash, "checksums": _checksums(layout, state_p, err_p),
+                "sizes": file_sizes(layout.root, (state_p, err_p)), "stats": stats,
                 "finished_at": time.time(),
             })
             log.info("unit %s cpu pass done: %d clips saved, %d errors, %.2fs", unit.name, len(rows),
@@ -283,6 +285,7 @@ def run_unit(run_dir: str | Path, unit_name: str,
         write_json(layout.done(unit.name), {
             "unit": unit.name, "rows": len(rows), "errors": len(errors), "config_hash": config_hash,
             "checksums": _checksums(layout, shard_path, err_path),
+            "sizes": file_sizes(layout.root, (shard_path, err_path)),
             "passes": [CPU, up.name] if saved is not None else [up.name],
             "finished_at": time.time(),
         })
@@ -359,8 +362,4 @@ def _checksums(layout: RunLayout, *paths: Path) -> dict[str, str]:
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return sha256_file(path)

@@ -18,7 +18,9 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .io import integrity
 from .io.atomic import write_json
+from .io.integrity import RunFileError, repair_remedy
 from .io.layout import RunLayout
 from .io.parquet import ERROR_SCHEMA, TUPLE_SCHEMA
 
@@ -82,8 +84,12 @@ def read_pass_marker(layout: RunLayout, unit_name: str, pass_name: str,
 
 
 def read_manifest(layout: RunLayout) -> dict[int, list[str]]:
-    """shard_id -> clip ids, as frozen at first launch."""
-    t = pq.read_table(layout.manifest).to_pydict()
+    """shard_id -> clip ids, as frozen at first launch (RunFileError when missing or unreadable)."""
+    if not layout.manifest.is_file():
+        raise RunFileError(layout.manifest, "missing: the run folder's creation did not finish",
+                           "rerun the `textaff build` that creates it")
+    t = integrity.read_table(layout.root, None, layout.manifest, remedy="the frozen manifest is damaged; "
+                             "build into a new --out folder").to_pydict()
     out: dict[int, list[str]] = {}
     for sid, cid in zip(t["shard_id"], t["clip_id"]):
         out.setdefault(int(sid), []).append(cid)
@@ -106,9 +112,18 @@ def read_done(layout: RunLayout, unit_name: str) -> dict | None:
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
+        d = json.loads(p.read_text())
+    except (OSError, ValueError):
         return None
+    return d if isinstance(d, dict) else None
+
+
+def done_marker(layout: RunLayout, unit_name: str) -> dict:
+    """The done marker of a unit that done/ lists; RunFileError when it cannot be read."""
+    d = read_done(layout, unit_name)
+    if d is None:
+        raise RunFileError(layout.done(unit_name), "cannot be read as a done marker", repair_remedy(layout.root))
+    return d
 
 
 def all_units(layout: RunLayout, manifest: dict[int, list[str]] | None = None) -> list[Unit]:
@@ -135,6 +150,7 @@ class RunStatus:
     clips_pending: int = 0
     failed_by_stage: dict[str, int] = field(default_factory=dict)
     failed_by_type: dict[str, int] = field(default_factory=dict)
+    unreadable: list[str] = field(default_factory=list)  # one line per done unit whose files cannot be read
 
     @property
     def shards_total(self) -> int:
@@ -174,19 +190,32 @@ def pending_units(layout: RunLayout, config_hash: str, pass_name: str = "all") -
     return out
 
 
-def latest_outcomes(layout: RunLayout, config_hash: str) -> tuple[dict[str, str], dict[str, dict]]:
+def latest_outcomes(layout: RunLayout, config_hash: str,
+                    unreadable: list[str] | None = None) -> tuple[dict[str, str], dict[str, dict]]:
     """Per clip, the outcome of its latest finished attempt: "ok" or "failed", and for failed
-    clips their error row. Only done units count."""
+    clips their error row. Only done units count. A done unit whose files fail the cheap check
+    (io/integrity.py) raises RunFileError, or, given an `unreadable` list, is left out and
+    described there."""
     outcome: dict[str, tuple[int, str]] = {}
     errs: dict[str, dict] = {}
     for unit in all_units(layout):
-        if not is_done(layout, unit, config_hash):
+        marker = read_done(layout, unit.name)
+        if marker is None or marker.get("config_hash") != config_hash:
             continue
-        for cid in pq.read_table(layout.shard(unit.name), columns=["clip_id"]).column("clip_id").to_pylist():
+        try:
+            ids = integrity.read_table(layout.root, marker, layout.shard(unit.name),
+                                       columns=["clip_id"]).column("clip_id").to_pylist()
+            err_rows = integrity.read_table(layout.root, marker, layout.errors(unit.name)).to_pylist()
+        except RunFileError as e:
+            if unreadable is None:
+                raise
+            unreadable.append(str(e))
+            continue
+        for cid in ids:
             if cid not in outcome or outcome[cid][0] <= unit.attempt:
                 outcome[cid] = (unit.attempt, "ok")
                 errs.pop(cid, None)
-        for row in pq.read_table(layout.errors(unit.name)).to_pylist():
+        for row in err_rows:
             cid = row["clip_id"]
             if cid not in outcome or outcome[cid][0] <= unit.attempt:
                 outcome[cid] = (unit.attempt, "failed")
@@ -207,7 +236,7 @@ def run_status(layout: RunLayout, config_hash: str) -> RunStatus:
             st.units_stale.append(unit.name)
         else:
             st.units_done.append(unit.name)
-    outcome, errs = latest_outcomes(layout, config_hash)
+    outcome, errs = latest_outcomes(layout, config_hash, st.unreadable)
     st.clips_total = sum(len(v) for v in manifest.values())
     st.clips_ok = sum(1 for v in outcome.values() if v == "ok")
     st.clips_failed = sum(1 for v in outcome.values() if v == "failed")
@@ -243,11 +272,13 @@ def plan_retry(layout: RunLayout, config_hash: str) -> list[Unit]:
 
 def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Table:
     """All good rows of a run: the shards of done units (listed from done/, never by globbing
-    shards/), sorted by clip_id."""
+    shards/), sorted by clip_id. Each shard is checked against its marker, sha256 included
+    (io/integrity.py): a damaged one raises RunFileError naming it."""
     layout = RunLayout(Path(run_dir))
     tables = []
     for unit in done_units(layout):
-        tables.append(pq.read_table(layout.shard(unit), columns=columns))
+        tables.append(integrity.read_table(layout.root, done_marker(layout, unit), layout.shard(unit),
+                                           columns=columns, full=True))
     if not tables:
         schema = TUPLE_SCHEMA if columns is None else pa.schema([TUPLE_SCHEMA.field(c) for c in columns])
         return schema.empty_table()
@@ -261,14 +292,16 @@ def read_errors(run_dir: str | Path, history: bool = False) -> pa.Table:
     retry pass recovered. `history=True`: the error rows of every attempt."""
     layout = RunLayout(Path(run_dir))
     units = done_units(layout)
-    tables = [pq.read_table(layout.errors(unit)) for unit in units]
+    tables = [integrity.read_table(layout.root, done_marker(layout, unit), layout.errors(unit), full=True)
+              for unit in units]
     if not tables:
         return ERROR_SCHEMA.empty_table()
     if not history:
         attempts = [Unit.parse(unit).attempt for unit in units]
         latest: dict[str, int] = {}  # clip -> its latest done attempt, ok or failed
         for unit, a, errs in zip(units, attempts, tables):
-            ok = pq.read_table(layout.shard(unit), columns=["clip_id"]).column("clip_id").to_pylist()
+            ok = integrity.read_table(layout.root, done_marker(layout, unit), layout.shard(unit),
+                                      columns=["clip_id"]).column("clip_id").to_pylist()
             for cid in ok + errs.column("clip_id").to_pylist():
                 latest[cid] = max(latest.get(cid, a), a)
         tables = [t.filter(pa.array([latest[c] == a for c in t.column("clip_id").to_pylist()], pa.bool_()))

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 
 from .common import fail as _fail
-from .common import parse_sets, setup_logging
+from .common import parse_sets, refuse_unreadable, setup_logging
 
 
 def register(app: typer.Typer) -> None:
@@ -38,6 +38,7 @@ def register(app: typer.Typer) -> None:
         Executor settings never enter the run's config: any executor writes the same rows."""
         setup_logging(verbose)
         from ..executors.base import ExecutorConfigError, create_executor, load_executor_config, run_with_retries
+        from ..io.integrity import RunFileError
         from ..io.layout import RunLayout
         from ..passes import PassError, check_pass_name, describe_pass, pending_for
         from ..runner import load_run_config
@@ -59,7 +60,10 @@ def register(app: typer.Typer) -> None:
             _fail(str(e))
         cfg, chash = load_run_config(layout)
         if retry_failed and not dry_run and pass_ in ("all", "cpu"):
-            plan_retry(layout, chash)  # freezes the retry units; their passes follow as for shards
+            try:
+                plan_retry(layout, chash)  # freezes the retry units; their passes follow as for shards
+            except RunFileError as e:
+                _fail(str(e))
         units = [u for u in pending_for(layout, cfg, chash, pass_) if (u.attempt > 0) == retry_failed]
         if dry_run:
             plan = getattr(ex, "plan", None)
@@ -69,12 +73,13 @@ def register(app: typer.Typer) -> None:
 
                 typer.echo(describe_plan(plan(layout.root, units, pass_)))
             return
+        st = run_status(layout, chash)
+        refuse_unreadable(st, layout.root)  # done units whose files are damaged: nothing would rebuild them
         if not units:
             typer.echo("nothing pending" + ("" if pass_ == "all" else f" ({describe_pass(cfg, pass_)})"))
             return
         from tqdm import tqdm
 
-        st = run_status(layout, chash)
         with tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
             results, problems = run_with_retries(ex, layout.root, units, on_clip=lambda cid, ok: bar.update(1),
                                                  retries=ecfg.retries, pass_name=pass_)

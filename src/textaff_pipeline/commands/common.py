@@ -17,6 +17,13 @@ def fail(msg: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code)
 
 
+def refuse_unreadable(status: Any, run: Path) -> None:
+    """Exit 2 when a run's finished files cannot be read (state.RunStatus.unreadable): a build on
+    top of them would count their clips as pending forever."""
+    if status.unreadable:
+        fail(f"{len(status.unreadable)} finished unit(s) of {run} cannot be read; first: {status.unreadable[0]}")
+
+
 def parse_sets(sets: list[str], flag: str = "--set") -> dict[str, Any]:
     """["a.b=1", "c=x"] -> {"a.b": 1, "c": "x"} (values parsed as YAML scalars)."""
     out: dict[str, Any] = {}

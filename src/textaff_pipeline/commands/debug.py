@@ -31,10 +31,11 @@ def register(app: typer.Typer) -> None:
                ) -> None:
         """Write a static HTML report of a run to RUN/report/index.html (open it in a browser)."""
         from .. import report as report_mod
+        from ..io.integrity import RunFileError
 
         try:
             path = report_mod.build_report(run, max_cards=max_cards)
-        except FileNotFoundError as e:
+        except (FileNotFoundError, RunFileError) as e:
             _fail(str(e))
         typer.echo(f"report: {path}")
 

@@ -56,6 +56,11 @@ class RunLayout:
         return self.root / "locks"
 
     @property
+    def quarantine_dir(self) -> Path:
+        """quarantine/<time>/...: the files of units `textaff verify --repair` moved aside."""
+        return self.root / "quarantine"
+
+    @property
     def progress_dir(self) -> Path:
         """progress/<unit>.json: who is working on a unit right now (executors/base.py)."""
         return self.root / "progress"

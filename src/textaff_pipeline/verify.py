@@ -1,0 +1,139 @@
+"""`textaff verify`: every finished file of a run checked against the marker that finished it
+(size and sha256, io/integrity.py), and the repair of what fails: the unit's files, marker
+first, are moved aside into quarantine/<time>/ (never deleted), so the unit is pending again and
+the next `textaff build` / `textaff launch` reruns it, giving the same rows (clip seeds and the
+frozen clip refs decide them). The run's own frozen files (manifest.parquet, clips.parquet) are
+checked to be readable; they have no marker, and no repair."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .io.integrity import arrow_why, file_problem, marker_key
+from .io.layout import RunLayout
+from .state import CPU_PASS, is_unit_name
+
+
+@dataclass(frozen=True)
+class BadUnit:
+    """A marker whose files (or the marker itself) are not what it records."""
+
+    unit: str
+    marker: str  # its path in the run folder: done/<unit>.json or done/<unit>.cpu.json
+    files: tuple[str, ...]  # every file the marker finishes (moved aside with it)
+    problems: tuple[tuple[str, str], ...]  # (file, what is wrong)
+
+
+@dataclass
+class VerifyReport:
+    run: Path
+    markers: int = 0
+    files: int = 0
+    bad: list[BadUnit] = field(default_factory=list)
+    run_files: list[str] = field(default_factory=list)  # manifest / clips problems (no repair)
+
+
+@dataclass(frozen=True)
+class Repair:
+    unit: str
+    moved_to: str | None  # quarantine/<time> in the run folder; None when skipped
+    why_skipped: str | None = None
+
+
+def _markers(layout: RunLayout) -> list[tuple[str, Path]]:
+    """(unit, marker path) of every done marker and cpu pass marker, sorted."""
+    out = []
+    for p in sorted(layout.done_dir.glob("*.json")) if layout.done_dir.is_dir() else []:
+        stem = p.stem
+        if is_unit_name(stem):
+            out.append((stem, p))
+        elif stem.endswith(f".{CPU_PASS}") and is_unit_name(stem[: -len(CPU_PASS) - 1]):
+            out.append((stem[: -len(CPU_PASS) - 1], p))
+    return out
+
+
+def _default_files(layout: RunLayout, unit: str, marker: Path) -> tuple[str, ...]:
+    """What a marker that cannot be read finished, by the layout's names."""
+    if marker.name.endswith(f".{CPU_PASS}.json"):
+        from .passes import saved_errors_path, saved_state_path
+
+        paths = [saved_state_path(layout, unit), saved_errors_path(layout, unit)]
+    else:
+        paths = [layout.shard(unit), layout.errors(unit)]
+    return tuple(marker_key(layout.root, p) for p in paths)
+
+
+def verify_run(run_dir: str | Path) -> VerifyReport:
+    """Check every file every marker of the run names (sha256 and size) and the frozen files."""
+    layout = RunLayout(Path(run_dir))
+    rep = VerifyReport(layout.root)
+    for unit, mpath in _markers(layout):
+        rep.markers += 1
+        mkey = marker_key(layout.root, mpath)
+        try:
+            marker = json.loads(mpath.read_text())
+            if not isinstance(marker, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as e:
+            rep.bad.append(BadUnit(unit, mkey, _default_files(layout, unit, mpath),
+                                   ((mkey, f"cannot be read as a marker ({type(e).__name__})"),)))
+            continue
+        files = tuple(sorted((marker.get("checksums") or {})))
+        if not files:
+            rep.bad.append(BadUnit(unit, mkey, _default_files(layout, unit, mpath), ((mkey, "records no checksums"),)))
+            continue
+        problems = []
+        for rel in files:
+            rep.files += 1
+            why = file_problem(layout.root, marker, layout.root / rel, full=True)
+            if why is not None:
+                problems.append((rel, why))
+        if problems:
+            rep.bad.append(BadUnit(unit, mkey, files, tuple(problems)))
+    for p in (layout.clips, layout.manifest):
+        if not p.is_file():
+            rep.run_files.append(f"{marker_key(layout.root, p)}: missing")
+            continue
+        try:
+            pq.read_table(p)
+        except (pa.ArrowException, OSError) as e:
+            rep.run_files.append(f"{marker_key(layout.root, p)}: {arrow_why(e)}")
+    return rep
+
+
+def repair_run(run_dir: str | Path, report: VerifyReport) -> list[Repair]:
+    """Move each bad unit's marker, then its files (and its stats), into quarantine/<time>/ under
+    the unit's lock (a unit being rerun right now is skipped). The unit is then pending."""
+    from .runner import UnitBusy, unit_lock
+
+    layout = RunLayout(Path(run_dir))
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    dest = layout.quarantine_dir / stamp
+    n = 0
+    while dest.exists():  # two repairs in one second
+        n += 1
+        dest = layout.quarantine_dir / f"{stamp}-{n}"
+    out = []
+    for bad in report.bad:
+        moves = [bad.marker] + list(bad.files)
+        if not bad.marker.endswith(f".{CPU_PASS}.json"):
+            moves.append(marker_key(layout.root, layout.stats(bad.unit)))
+        try:
+            with unit_lock(layout, bad.unit):
+                for rel in moves:  # the marker first: from then on no reader lists the unit
+                    src = layout.root / rel
+                    if src.is_file():
+                        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+                        os.replace(src, dest / rel)
+        except UnitBusy:
+            out.append(Repair(bad.unit, None, "another process is running this unit now; verify again later"))
+            continue
+        out.append(Repair(bad.unit, marker_key(layout.root, dest)))
+    return out
