@@ -143,8 +143,8 @@ class TrackConfig:
     cotracker_v2: bool = False
     compensate_motion: bool = True  # LK: undo each frame's similarity motion, track the remainder
     compensate_min_deg: float = 0.25  # ... when it turns (or zooms by the same arc) at least this
-    hand_guide: bool = True  # a hand with landmarks: its motion guides the tracker (stages/track.py)
-    hand_disagree_frac: float = 0.6  # flag a track the hand's motion contradicts by this x hand scale
+    guide: bool = True  # the hand's landmarks, else the object's per-frame boxes, guide the tracker
+    guide_tol_frac: float = 0.6  # object points stay within this x hand scale (or box side) of the guide
 
 
 @dataclass(frozen=True)

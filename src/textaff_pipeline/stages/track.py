@@ -7,15 +7,17 @@ applied to the contact centroid (docs/architecture.md: the median of tracked fea
 under rotation). Backends (`track.backend`, backends/tracker.py): "lk" (offline pyramidal
 Lucas-Kanade with a forward-backward check) or "cotracker" (a local CoTracker checkpoint).
 
-With a hand model's landmarks (detector "hands"), the hand that holds the object guides the
-tracking (`track.hand_guide`): its similarity from F_inter to each window frame (palm and
-finger roots, vision.handpose.similarity_between) predicts where every object point went, the
-tracker starts from that prediction (20-30 px a frame, motion blur and fingers over the object
-defeat unguided LK), and a frame where too few object points survive takes the contact point
-from the hand's motion alone (counted in `track_from_hand`). Where both exist and disagree by
-more than `track.hand_disagree_frac` x the hand's scale, the row is flagged `track_hand_disagree`;
-a window with the contact point placed from the hand alone in most frames is flagged
-`track_hand_only`.
+Guided tracking (`track.guide`): with a hand model's landmarks (detector "hands"), the hand
+that holds the object guides the tracker: its similarity from F_inter to each window frame (palm
+and finger roots, vision.handpose.similarity_between) predicts where every object point went;
+without landmarks, the object's own per-frame boxes do (a detections file gives them: shift of
+the box centre, scale of its size). The tracker starts from that prediction (20-30 px a frame,
+motion blur and fingers over the object defeat unguided LK) and looks again for lost points
+there; only points that went where the guide took them (within `track.guide_tol_frac` x the
+hand's scale, or the box's side) count as the object's; a frame where too few of them survive
+takes the contact point from the guide alone (counted in `track_from_hand`). Where both exist
+and disagree by more than the same tolerance, the row is flagged `track_guide_disagree`; a
+window placed from the guide alone in most frames is flagged `track_guide_only`.
 """
 
 from __future__ import annotations
@@ -64,10 +66,40 @@ def _follows(tracks: np.ndarray, visible: np.ndarray, guess: np.ndarray, tol_px:
     d = np.linalg.norm(tracks - guess, axis=2)  # (T, N)
     ok = visible & np.isfinite(d)
     ok[0] = False
-    d = np.where(ok, d, np.nan)
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(d, axis=0) if ok.any() else np.full(d.shape[1], np.nan)
-    return np.isfinite(med) & (med <= tol_px)
+    n_ok = ok.sum(axis=0)  # (N,)
+    d = np.where(ok, d, np.inf)
+    med = np.full(d.shape[1], np.inf)
+    for i in np.flatnonzero(n_ok):  # median over each point's own usable frames
+        med[i] = float(np.median(d[ok[:, i], i]))
+    return med <= tol_px
+
+
+def box_motions(state: ClipState, ti: int, te: int) -> list[np.ndarray | None] | None:
+    """The manipulated object's motion from its per-frame boxes, when the detections give them
+    (a detections file, 100DOH): per frame ti..te the similarity (2, 3) (shift of the box centre,
+    scale of its size) from F_inter's object box to the frame's box nearest the last one found;
+    None where no box is near. None when no frame after F_inter has an object box."""
+    b0 = state.object_box
+    if b0 is None:
+        return None
+    out: list[np.ndarray | None] = [np.eye(2, 3)]
+    last = b0
+    any_box = False
+    for k in range(ti + 1, te + 1):
+        best, best_d = None, np.inf
+        for o in state.detections[k].objects if k < len(state.detections) else ():
+            d = float(np.hypot(o.box.center[0] - last.center[0], o.box.center[1] - last.center[1]))
+            if d < best_d:
+                best, best_d = o.box, d
+        size = max(1.0, np.sqrt(last.area))
+        if best is None or best_d > 1.5 * size:
+            out.append(None)
+            continue
+        any_box, last = True, best
+        sc = float(np.sqrt(max(best.area, 1e-6) / max(b0.area, 1e-6)))
+        c0, c1 = np.asarray(b0.center), np.asarray(best.center)
+        out.append(np.array([[sc, 0.0, c1[0] - sc * c0[0]], [0.0, sc, c1[1] - sc * c0[1]]]))
+    return out if any_box else None
 
 
 class TrackStage:
@@ -86,6 +118,15 @@ class TrackStage:
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
 
+    @staticmethod
+    def _guide_scale(state: ClipState, hand: Hand | None) -> float:
+        """Pixels a guide's tolerance is a fraction of: the hand's scale, else the object box's
+        side (square root of its area)."""
+        if hand is not None:
+            return hand_scale(hand.landmark_array())
+        assert state.object_box is not None
+        return max(1.0, float(np.sqrt(state.object_box.area)))
+
     def process(self, state: ClipState) -> ClipState:
         cfg = self.cfg
         ti, te = state.i_inter, state.i_end
@@ -96,8 +137,13 @@ class TrackStage:
         pts0 = select_track_points(grays[0], support, cfg.max_points)  # (N, 2)
         if len(pts0) < cfg.min_points:
             raise ClipError("track_failed", f"only {len(pts0)} trackable points on the object")
-        hand = interacting_hand(state) if cfg.hand_guide else None
-        motions = hand_motions(state, hand, ti, te) if hand is not None and hand.landmarks is not None else None
+        hand = interacting_hand(state) if cfg.guide else None
+        if hand is not None and hand.landmarks is None:
+            hand = None
+        motions = hand_motions(state, hand, ti, te) if hand is not None else None
+        boxes_guide = motions is None and cfg.guide
+        if boxes_guide:  # no hand model: the object's own per-frame boxes, when there are
+            motions = box_motions(state, ti, te)
         guess = None
         if motions is not None:
             guess = np.full((T, len(pts0), 2), np.nan)  # (T, N, 2) predicted, frame j's pixels
@@ -122,7 +168,7 @@ class TrackStage:
         if guess is not None:
             # with a hand to follow, the object's points are those that went where the hand took
             # them (background the box also covers, and points the fingers dragged, did not)
-            moving &= _follows(tracks, visible, guess, cfg.hand_disagree_frac * hand_scale(hand.landmark_array()))
+            moving &= _follows(tracks, visible, guess, cfg.guide_tol_frac * self._guide_scale(state, hand))
         keep = moving if int(moving.sum()) >= cfg.min_points else np.ones_like(moving)
         anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,) in F_inter
         anchor_obs = project_points(state.H_to_obs[ti], anchor[None])[0]  # (2,) in F_obs
@@ -135,17 +181,17 @@ class TrackStage:
                 if S is not None and ti + j in state.H_to_obs:
                     by_hand[j] = project_points(state.H_to_obs[ti + j], apply_similarity(S, anchor[None]))[0]
             both = valid & np.isfinite(by_hand).all(axis=1)
-            scale = hand_scale(hand.landmark_array())
+            scale = self._guide_scale(state, hand)
             if both[1:].any():
                 gap = float(np.median(np.linalg.norm(cp[both] - by_hand[both], axis=1)))
                 state.quality["track_hand_px"] = gap
-                if gap > cfg.hand_disagree_frac * scale:
-                    flags.append("track_hand_disagree")
+                if gap > cfg.guide_tol_frac * scale:
+                    flags.append("track_guide_disagree")
             fill = ~valid & np.isfinite(by_hand).all(axis=1)
             cp[fill], valid = by_hand[fill], valid | fill
             from_hand = int(fill.sum())
             if from_hand > (T - 1) / 2:
-                flags.append("track_hand_only")
+                flags.append("track_guide_only")
         out = cp[valid]
         ts = [(state.frame_times[ti + j] - state.ref.t_inter) / self.window for j in range(T) if valid[j]]
         state.quality["track_moving"] = int(moving.sum())
