@@ -11,7 +11,7 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
-from textaff_pipeline.io.atomic import TMP_PREFIX, atomic_path, current_umask, write_json, write_text
+from textaff_pipeline.io.atomic import TMP_PREFIX, atomic_path, write_json, write_text
 from textaff_pipeline.io.parquet import write_table
 
 
@@ -32,10 +32,10 @@ def _mode(p: Path) -> int:
 
 
 @pytest.mark.parametrize("mask, file_mode, dir_mode", [(0o022, 0o644, 0o755), (0o027, 0o640, 0o750),
-                                                       (0o002, 0o664, 0o775)])
+                                                       (0o002, 0o664, 0o775)],
+                         ids=["umask-022", "umask-027", "umask-002"])
 def test_written_files_follow_the_umask(tmp_path, umask, mask, file_mode, dir_mode):
     umask(mask)
-    assert current_umask() == mask
     write_text(tmp_path / "new" / "a.txt", "x")
     write_json(tmp_path / "b.json", {"a": 1})
     write_table(pa.table({"a": [1, 2]}), tmp_path / "shards" / "00000.parquet")

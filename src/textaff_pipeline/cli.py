@@ -12,6 +12,7 @@ from typing import Any, Optional
 import typer
 
 from .commands.common import config_or_fail, fail, parse_sets, refuse_unreadable, setup_logging, source_clips_or_fail
+from .commands.interrupt import stop_on_interrupt
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
@@ -138,7 +139,8 @@ def build(
     todo = st.clips_total - st.clips_ok - st.clips_failed
     typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
                f"{len(pending)} unit(s) pending" + ("" if pass_ == "all" else f"; {describe_pass(cfg, pass_)}"))
-    with tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
+    with stop_on_interrupt(layout, chash), \
+            tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
         results, problems = _run_units(ex, ecfg, layout.root, pending, lambda cid, ok: bar.update(1), pass_)
     st = run_status(layout, chash)
     wait_gpu = f"; {len(st.units_pending_gpu)} unit(s) wait for their gpu pass" if st.units_pending_gpu else ""
@@ -239,7 +241,8 @@ def retry_failed(run: Path = typer.Argument(..., help="Run folder."),
     if not units:
         typer.echo("no failed clips to retry")
         return
-    results, problems = _run_units(ex, ecfg, layout.root, units, None)
+    with stop_on_interrupt(layout, chash):
+        results, problems = _run_units(ex, ecfg, layout.root, units, None)
     st = run_status(layout, chash)
     typer.echo(f"retried {sum(r.rows + r.errors for r in results)} clips in {len(results)} unit(s): "
                f"now {st.clips_ok} ok, {st.clips_failed} failed")

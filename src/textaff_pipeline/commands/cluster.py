@@ -12,6 +12,7 @@ import typer
 
 from .common import fail as _fail
 from .common import parse_sets, refuse_unreadable, setup_logging
+from .interrupt import stop_on_interrupt
 
 
 def register(app: typer.Typer) -> None:
@@ -80,7 +81,8 @@ def register(app: typer.Typer) -> None:
             return
         from tqdm import tqdm
 
-        with tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
+        with stop_on_interrupt(layout, chash), \
+                tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
             results, problems = run_with_retries(ex, layout.root, units, on_clip=lambda cid, ok: bar.update(1),
                                                  retries=ecfg.retries, pass_name=pass_)
         st = run_status(layout, chash)

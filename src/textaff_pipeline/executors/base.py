@@ -54,6 +54,16 @@ FAILED = "failed"  # it ran and could not finish (setup failed, too many clip er
 DIED = "died"  # the worker running it vanished (killed, out of memory, node lost): set by drivers
 
 
+class Interrupted(KeyboardInterrupt):
+    """A launch stopped by an interrupt (SIGINT, or SIGTERM where the command turns it into one).
+    `units` were in flight: they have no marker and stay pending (their temp files are removed, or
+    left dot-prefixed for the unit's next launch to remove), so rerunning the launch resumes."""
+
+    def __init__(self, units: Sequence[str] = ()):
+        self.units = tuple(units)
+        super().__init__(", ".join(self.units))
+
+
 @dataclass(frozen=True)
 class ShardOutcome:
     unit: str
