@@ -133,7 +133,7 @@ def exclusive_flock(path: Path, unit: str) -> Iterator[None]:
     """An exclusive, non-blocking flock on `path` (raises UnitBusy(unit) when held); released by
     the kernel if the process dies."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)  # less the umask, as any file
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -156,10 +156,24 @@ def unit_log(layout: RunLayout, unit: str) -> Iterator[None]:
         logger.setLevel(logging.INFO)
     try:
         yield
+    except BaseException as e:
+        _log_unit_end(handler, unit, e)
+        raise
     finally:
         logger.removeHandler(handler)
         logger.setLevel(prev)
         handler.close()
+
+
+def _log_unit_end(handler: logging.Handler, unit: str, e: BaseException) -> None:
+    """Why a unit did not finish, in its log: the exception's type and message, and its traceback
+    as a DEBUG record written to the unit's log file whatever the logger's level."""
+    if isinstance(e, KeyboardInterrupt):
+        log.info("unit %s: interrupted; no marker written, it stays pending", unit)
+        return
+    log.error("unit %s failed: %s: %s", unit, type(e).__name__, e)
+    handler.handle(logging.LogRecord(log.name, logging.DEBUG, __file__, 0, "unit %s: traceback\n%s",
+                                     (unit, "".join(traceback.format_exception(e)).rstrip()), None))
 
 
 # ---- the clip loop ---------------------------------------------------------------------------
