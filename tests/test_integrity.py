@@ -114,8 +114,9 @@ def test_truncated_shard_gives_one_line_everywhere(built, tmp_path, legacy_marke
     st_json = _cli("status", run, "--json")
     assert st_json.exit_code == 1 and len(json.loads(st_json.stdout)["unreadable"]) == 1
 
+    clip = read_tuples(built, columns=["clip_id"]).column("clip_id")[0].as_py()
     for args in (("report", run), ("retry-failed", run), ("build", LOCAL, "--out", run, *BUILD),
-                 ("launch", run)):
+                 ("launch", run), ("inspect", run, clip, "--no-render")):
         res = _cli(*args)
         assert res.exit_code == 2, (args, res.output)
         line = _one_line(res.stderr)

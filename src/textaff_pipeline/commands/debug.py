@@ -51,10 +51,11 @@ def register(app: typer.Typer) -> None:
         """Print a clip's tuple and quality figures (or its error) and where its debug outputs are."""
         from ..inspect_clip import InspectError, format_inspection, inspect_clip
         from ..io.debug import jsonable
+        from ..io.integrity import RunFileError
 
         try:
             ins = inspect_clip(run, clip_id, render=render, force=force, link=_parse_link(link))
-        except InspectError as e:
+        except (InspectError, RunFileError) as e:
             _fail(str(e))
         if as_json:
             doc = {"clip_id": ins.clip_id, "status": ins.status, "row": ins.row, "error": ins.error,
