@@ -8,6 +8,7 @@ from __future__ import annotations
 import errno
 import json
 import multiprocessing
+import random
 import shutil
 import threading
 from pathlib import Path
@@ -93,6 +94,24 @@ def test_flipped_byte_is_found_repaired_and_rebuilt_into_the_same_rows(built, tm
     assert read_tuples(run).to_pylist() == original
     assert read_errors(run).to_pylist() == read_errors(built).to_pylist()
     assert textaff("verify", run).returncode == 0
+
+
+@pytest.mark.slow
+def test_any_flipped_byte_is_found_by_verify_and_by_the_row_readers(built, tmp_path):
+    from textaff_pipeline.verify import verify_run
+
+    run = _copy(built, tmp_path)
+    rng = random.Random(15)
+    for shard in sorted((run / "shards").glob("*.parquet")) + sorted((run / "errors").glob("*.parquet")):
+        good = shard.read_bytes()
+        for _ in range(6):  # anywhere: data pages, footer, magic bytes
+            _flip(shard, rng.random())
+            rep = verify_run(run)
+            assert [b.problems[0][0] for b in rep.bad] == [shard.relative_to(run).as_posix()]
+            with pytest.raises(RunFileError, match=shard.name):
+                read_tuples(run) if shard.parent.name == "shards" else read_errors(run, history=True)
+            shard.write_bytes(good)
+    assert verify_run(run).bad == []
 
 
 @pytest.mark.slow
