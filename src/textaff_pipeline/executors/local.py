@@ -224,13 +224,25 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
         while todo or any(w.unit is not None for w in pool.live()):
             n_busy = sum(w.unit is not None for w in pool.live())
             while len(pool.live()) < min(workers, n_busy + len(todo)):  # a dead worker is replaced
+                if len(pool.workers) >= workers + len(units):  # they die before taking a unit
+                    outcomes += [ShardOutcome(u, DIED, message="died: the worker processes keep ending at start")
+                                 for u in todo]
+                    todo.clear()
+                    break
                 pool.start()
             for w in [w for w in pool.live() if w.unit is None]:
                 if not todo:
                     break
+                try:
+                    w.conn.send((run_dir, todo[0], pass_name))
+                except OSError:  # it died while idle: the unit goes to another worker
+                    w.proc.join()
+                    w.gone = True
+                    continue
                 w.unit = todo.popleft()
-                w.conn.send((run_dir, w.unit, pass_name))
             busy = [w for w in pool.live() if w.unit is not None]
+            if not busy:
+                continue
             ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))
             for w in busy:
                 if w.conn in ready or w.proc.sentinel in ready:
