@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -96,6 +97,7 @@ class HandModel:
         self._solution: Any = None
 
     def _new_solution(self) -> Any:
+        os.environ.setdefault("GLOG_minloglevel", "2")  # its C++ logging: errors only
         import mediapipe as mp  # heavy; imported when the first clip runs
 
         return mp.solutions.hands.Hands(static_image_mode=self.mode == "image", max_num_hands=self.max_hands,

@@ -69,6 +69,7 @@ def track_lk(
         imgs.append(g)
 
     lk = dict(winSize=win, maxLevel=int(cfg.levels), criteria=crit)
+    lk_guided = dict(winSize=win, maxLevel=min(1, int(cfg.levels)), criteria=crit)
 
     def fb_step(a: np.ndarray, b: np.ndarray, p: np.ndarray,
                 init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -77,10 +78,15 @@ def track_lk(
         p32 = p.astype(np.float32).reshape(-1, 1, 2)
         if init is None:
             q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, None, **lk)
+            r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, p32.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         else:
+            # From a prediction the remaining motion is small: the coarse pyramid levels, where a
+            # small object is a few pixels inside a window of background, would only pull the
+            # points back towards the background's motion.
             q = init.astype(np.float32).reshape(-1, 1, 2).copy()
-            q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, q, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, p32.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+            q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p32, q, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk_guided)
+            r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, p32.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                                 **lk_guided)
         q = q.reshape(-1, 2).astype(np.float64)
         fb = np.linalg.norm(r.reshape(-1, 2).astype(np.float64) - p, axis=1)
         return q, (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb < cfg.fb_threshold_px)
@@ -99,11 +105,16 @@ def track_lk(
         if act.size == 0:
             continue
         prev = tracks[t - 1, act]  # (M, 2)
-        init = None
-        if g is not None:
-            step = g[t, act] - g[t - 1, act]  # (M, 2) predicted motion
-            init = np.where(np.isfinite(step), prev + np.nan_to_num(step), prev)
-        nxt, ok = fb_step(imgs[t - 1], imgs[t], prev, init)
+        if g is None:
+            nxt, ok = fb_step(imgs[t - 1], imgs[t], prev)
+        else:
+            step = g[t, act] - g[t - 1, act]  # (M, 2) predicted motion, NaN where unknown
+            known = np.isfinite(step).all(axis=1)
+            nxt, ok = np.zeros_like(prev), np.zeros(len(act), dtype=bool)
+            if known.any():
+                nxt[known], ok[known] = fb_step(imgs[t - 1], imgs[t], prev[known], prev[known] + step[known])
+            if (~known).any():
+                nxt[~known], ok[~known] = fb_step(imgs[t - 1], imgs[t], prev[~known])
         if cfg.compensate_motion and ok.sum() >= 3:
             # LK's window model is a pure shift: under rotation it drifts. Undo the frame's
             # similarity motion (fitted to the first pass), track the small remainder, map back.
