@@ -137,7 +137,7 @@ def test_lk_wrapper_converts_to_gray_and_passes_the_track_config(monkeypatch):
 
     seen = {}
 
-    def fake_track_lk(grays, points, cfg):
+    def fake_track_lk(grays, points, cfg, guess=None):
         seen.update(grays=grays, points=points, cfg=cfg)
         T, N = len(grays), len(points)
         return np.repeat(points[None], T, axis=0), np.ones((T, N), dtype=bool)
