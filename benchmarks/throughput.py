@@ -24,6 +24,9 @@ Sections (each prints a markdown table, and the machine it ran on comes first):
   peak over the RSS before the first clip (the clip's working memory). Beside it, in another
   fresh process, the floor of a frames stage that converts and resizes each sampled frame as
   it is decoded (swscale) instead of after decoding them all (video.py today).
+- real (not in the default set): the real EPIC salt clip (tests/data/real/epic_salt), raw
+  video with no detections, so the hand model runs: every CPU stage per clip under each hand
+  model setting, and the hand model's own CPU per frame (issue 16).
 - ablation (not in the default set): the homography stage alone under the variants tried on
   the way to the defaults (one change per row), on clips with ground truth: CPU time, F_inter
   and tracking-window corner errors, failures and features retries.
@@ -344,7 +347,7 @@ class RecipeRun:
 
 
 def run_recipe(name: str, overrides: dict, root: Path, size: str, repeats: int, clips: int | None,
-               gts: dict[str, dict]) -> RecipeRun:
+               gts: dict[str, dict], decode: bool = True) -> RecipeRun:
     cfg = load_config(None, overrides)
     stages = setup_stages(cfg)
     refs = load_refs(root, clips)
@@ -372,6 +375,9 @@ def run_recipe(name: str, overrides: dict, root: Path, size: str, repeats: int, 
                     prev.cpu[k] = min(prev.cpu.get(k, v), v)
                 for k, v in t.wall.items():
                     prev.wall[k] = min(prev.wall.get(k, v), v)
+            if not decode:  # (frame folders: no container to decode alone)
+                best_dec[ref.clip_id] = float("nan")
+                continue
             times = clip_times(ref.t_obs, ref.t_inter, cfg.frames)[0]
             c0 = time.process_time()
             dec.run(ref, times)
@@ -432,6 +438,56 @@ def section_stages(args, out: Path) -> list[RecipeRun]:
         print(f"\nhoi-forecast / ours on the same {len(o_sub)} clips at {r.size}: homography stage x{hom:.1f}, "
               f"all CPU stages x{tot:.1f}")
     return runs
+
+
+# ---------------------------------------------------------------------------- real
+
+REAL_SALT = REPO / "tests" / "data" / "real" / "epic_salt"
+REAL_SETTINGS = {"frames.fps": 10, "frames.track_fps": 10, "frames.track_seconds": 0.5}
+HAND_MODES = (("hands image x1.5 (default)", {}),
+              ("hands video x1.5", {"detect.hand_mode": "video"}),
+              ("hands video x1.0", {"detect.hand_mode": "video", "detect.hand_upscale": 1.0}))
+
+
+def hand_model_cpu(frames: list, **opts) -> float:
+    """CPU s per frame of the hand model alone on these frames (after a warm-up clip)."""
+    from textaff_pipeline.backends.hand_model import HandModel
+
+    m = HandModel(**opts)
+    m.estimate(frames[:2])
+    c0 = time.process_time()
+    m.estimate(frames)
+    return (time.process_time() - c0) / len(frames)
+
+
+def section_real(args, out: Path) -> None:
+    """The real salt clip (frames folder and mp4, 11 frames at 10 fps, no detections: the hand
+    model runs), every CPU stage at one thread, per hand-model setting; and the hand model's
+    own CPU per frame, and per clip at the default sampling of a 2 s EPIC action (5 fps over
+    the span + 15 fps over the 1 s window = 26 frames)."""
+    import cv2
+
+    print("\n### Real salt clip: CPU time per clip, by stage (s; best of "
+          f"{args.repeats} passes; one thread)\n")
+    head = ["hand model", "clips ok"] + list(CPU_STAGES) + ["all CPU stages"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for name, extra in HAND_MODES:
+        r = run_recipe(name, {**REAL_SETTINGS, **extra}, REAL_SALT, "456x256", args.repeats, None, {},
+                       decode=False)
+        ok = [t for t in r.per_clip if t.ok]
+        cells = [name, f"{len(ok)}/{len(r.per_clip)}"] + [f"{r.stage_mean(s):.4f}" for s in CPU_STAGES]
+        print("| " + " | ".join(cells + [f"**{r.total():.3f}**"]) + " |")
+    files = sorted((REAL_SALT / "frames" / "P01_01_salt").glob("*.jpg"))
+    frames = [cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB) for f in files]
+    print("\n| hand model alone | CPU ms / frame | CPU s / clip of 26 frames |\n|---|---|---|")
+    for name, opts in (("image x1.5 lite (default)", dict(mode="image", upscale=1.5)),
+                       ("video x1.5 lite", dict(mode="video", upscale=1.5)),
+                       ("video x1.0 lite", dict(mode="video", upscale=1.0)),
+                       ("image x1.0 lite", dict(mode="image", upscale=1.0)),
+                       ("video x1.5 lite, at most 1 hand", dict(mode="video", upscale=1.5, max_hands=1))):
+        per = hand_model_cpu(frames, **opts)
+        print(f"| {name} | {1000 * per:.1f} | {26 * per:.2f} |")
 
 
 # ---------------------------------------------------------------------------- scaling
@@ -690,6 +746,8 @@ def main() -> None:
         section_build(args, args.out)
     if "ablation" in sections:
         section_ablation(args, args.out)
+    if "real" in sections:
+        section_real(args, args.out)
     print(f"\n(finished in {time.perf_counter() - t0:.0f} s; load average now "
           f"{' '.join(f'{v:.1f}' for v in os.getloadavg())})")
 

@@ -124,6 +124,8 @@ class ContactConfig:
     reg_covar: float = 0.25  # px^2 added to each component's covariance (pixel-grid points)
     box_pad_px: float = 0.0  # object box grown by this before intersecting with the hand mask
     tool_grow: float = 0.5  # offline tool region: hand box grown by this x its size on each side
+    follow_object: bool = True  # contact carried onto the object's own F_obs box when it had moved
+    moved_frac: float = 0.15  # ... by more than this x the box's side (stages/contact.py)
 
 
 @dataclass(frozen=True)

@@ -24,12 +24,39 @@ from ..backends.registry import create_from_config
 from ..backends.segment import grow_box
 from ..vision.contact import contact_heatmap, contact_region
 from ..vision.handpose import interacting_hand
+from ..vision.homography import project_points
 from .base import StageContext
+
+
+def object_moved_to_obs(state: ClipState, H_inter_to_obs: np.ndarray, moved_frac: float) -> np.ndarray | None:
+    """(3, 3) in F_obs pixels taking the F_inter object box, projected into F_obs by the camera,
+    onto the object's own box in F_obs (shift of the centre, scale of the size), when the two
+    differ by more than moved_frac x the box's side: the object had already moved with the hand
+    by F_inter (t_inter after the grasp), so the camera alone would put the contact beside it.
+    None when the object rests where the camera puts it (the paper's case) or F_obs has no box."""
+    if state.object_box is None or not state.detections or state.i_obs == state.i_inter:
+        return None
+    b = state.object_box
+    c = np.array([[b.x1, b.y1], [b.x2, b.y2]])
+    q = project_points(H_inter_to_obs, c)  # (2, 2)
+    if not np.isfinite(q).all():
+        return None
+    pc, ps = q.mean(axis=0), np.sqrt(max(1e-6, float(np.prod(np.abs(q[1] - q[0])))))
+    best, best_d = None, np.inf
+    for o in state.detections[state.i_obs].objects:
+        d = float(np.hypot(o.box.center[0] - pc[0], o.box.center[1] - pc[1]))
+        if d < best_d:
+            best, best_d = o.box, d
+    if best is None or best_d <= moved_frac * ps or best_d > 2.0 * ps:
+        return None  # at rest (within the boxes' noise), or too far to be the same object
+    sc = float(np.sqrt(max(best.area, 1e-6))) / ps
+    oc = np.asarray(best.center)
+    return np.array([[sc, 0.0, oc[0] - sc * pc[0]], [0.0, sc, oc[1] - sc * pc[1]], [0.0, 0.0, 1.0]])
 
 
 class ContactStage:
     name = "contact"
-    version = "1"
+    version = "2"
 
     def setup(self, ctx: StageContext) -> None:
         self.cfg = ctx.config.contact
@@ -67,7 +94,12 @@ class ContactStage:
                             f"(< contact.min_pixels = {cfg.min_pixels})")
         ys, xs = np.nonzero(region)
         pts = np.stack([xs, ys], axis=1).astype(np.float64)  # (N, 2) pixels of F_inter
-        res = contact_heatmap(pts, state.H_to_obs[state.i_inter], state.image_size, cfg, state.seed)
+        H = state.H_to_obs[state.i_inter]  # (3, 3) F_inter -> F_obs
+        moved = object_moved_to_obs(state, H, cfg.moved_frac) if cfg.follow_object else None
+        if moved is not None:  # the object was elsewhere in F_obs: the contact goes with it
+            H = moved @ H
+            state.quality["flags"] = list(state.quality.get("flags", [])) + ["contact_follows_object"]
+        res = contact_heatmap(pts, H, state.image_size, cfg, state.seed)
         state.contact_mask = region
         state.contact_points_inter = pts
         state.contact_points = res.samples
