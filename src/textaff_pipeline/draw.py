@@ -216,11 +216,21 @@ def draw_inter(frame: np.ndarray, *, hand_mask: np.ndarray | None = None,
                contact_mask: np.ndarray | None = None, hand_box: Box | None = None,
                object_box: Box | None = None, tool_box: Box | None = None,
                contact_centroid: Sequence[float] | None = None,
-               lines: Sequence[str] = ()) -> np.ndarray:
+               lines: Sequence[str] = (), landmarks: np.ndarray | None = None) -> np.ndarray:
     """F_inter (H, W, 3): the hand (or tool) mask tinted, the contact region (mask ∩ object
-    box) tinted and outlined, the boxes, and the contact centroid as a CONTACT_MARKER disc.
+    box) tinted and outlined, the boxes, the hand model's 21 landmarks (bones as lines,
+    fingertips as dots) and the contact centroid as a CONTACT_MARKER disc.
     Any argument may be None (drawn: what is given). -> (H, W, 3) uint8 RGB"""
     img = as_rgb(frame)
+    if landmarks is not None:
+        from .vision.handpose import BONES, FINGERTIPS
+
+        lm = np.asarray(landmarks, dtype=np.float64).reshape(-1, 2)
+        for a, b in BONES:
+            cv2.line(img, tuple(int(round(v)) for v in lm[a]), tuple(int(round(v)) for v in lm[b]),
+                     HAND_BOX, 1, cv2.LINE_AA)
+        for t in FINGERTIPS:
+            cv2.circle(img, tuple(int(round(v)) for v in lm[t]), 2, CONTACT_MARKER, -1, cv2.LINE_AA)
     if hand_mask is not None:
         blend_mask(img, hand_mask, HAND_MASK, 0.35)
     if contact_mask is not None:

@@ -42,6 +42,7 @@ from .. import draw
 from ..config import RunConfig
 from ..types import Box, ClipState, ErrorRecord
 from ..vision.curve import CurveParams, curve_points
+from ..vision.handpose import interacting_hand
 from ..vision.homography import (FEATURES, FlowFrame, LinkResult, detect_features, estimate_flow,
                                  estimate_from_features, flow_correspondences, image_corners, match_features,
                                  project_points)
@@ -220,13 +221,16 @@ def _panel_inter(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     q = state.quality
     hand_mask = getattr(state, "hand_mask", None)  # the segmenter's mask, when the stage keeps it
     centroid = q.get("contact_centroid_inter")
+    hand = interacting_hand(state)  # with a hand model's landmarks, when the detector gave them
     lines = [f"{state.ref.clip_id}  F_inter (frame {_frame_index(state, k)})",
              f"{state.interaction or '?'}{' / ' + state.tool if state.tool else ''}  "
              f"contact px {q.get('contact_pixels', '-')}"]
     out.images["inter.png"] = draw.draw_inter(
         state.frames[k], hand_mask=hand_mask, contact_mask=state.contact_mask, hand_box=state.hand_box,
-        object_box=state.object_box, tool_box=state.tool_box, contact_centroid=centroid, lines=lines)
+        object_box=state.object_box, tool_box=state.tool_box, contact_centroid=centroid, lines=lines,
+        landmarks=None if hand is None else hand.landmark_array())
     out.numbers["inter"] = {
+        "hand_landmarks": None if hand is None or hand.landmarks is None else [list(p) for p in hand.landmarks],
         "position": k, "frame": _frame_index(state, k),
         "hand_box": _box_list(state.hand_box), "object_box": _box_list(state.object_box),
         "tool_box": _box_list(state.tool_box), "contact_centroid": centroid,
