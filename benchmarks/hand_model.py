@@ -80,20 +80,23 @@ def colour_boxes(frames: list[np.ndarray]) -> tuple[list[dict[str, list[Box]]], 
     return [{s: [h.box for h in d.hands if h.side == s] for s in ("left", "right")} for d in dets], dt
 
 
-def score(found: list[dict[str, list[Box]]], truth: list[dict[str, Box]]) -> tuple[int, int, float, str]:
-    """(hands found, hands drawn, mean IoU over the drawn hands (0 when missed), per-frame marks)."""
-    n_found, n, ious, marks = 0, 0, [], []
+def score(found: list[dict[str, list[Box]]], truth: list[dict[str, Box]]) -> tuple[str, str, str]:
+    """Per side of the drawn hands: 'found (any box of that side) / IoU >= 0.5 / drawn', the mean
+    IoU where found, and per-frame marks (R/L: IoU >= 0.5, r/l: found below 0.5, '.' missed)."""
+    per: dict[str, list[float]] = {}
+    marks = []
     for f, t in zip(found, truth):
         mark = ""
         for side, box in t.items():
-            n += 1
-            best = max([box_iou(b, box) for b in f.get(side, [])], default=0.0)
-            ious.append(best)
-            n_found += best >= 0.5
-            mark += side[0].upper() if best >= 0.5 else "."
-        extra = sum(len(v) for v in f.values()) - sum(1 for s in t if max([box_iou(b, t[s]) for b in f.get(s, [])], default=0) >= 0.5)
-        marks.append((mark or "-") + ("+" * max(0, extra)))
-    return n_found, n, float(np.mean(ious)) if ious else float("nan"), " ".join(marks)
+            iou = max([box_iou(b, box) for b in f.get(side, [])], default=-1.0)
+            per.setdefault(side, []).append(iou)
+            mark += "." if iou < 0 else (side[0].upper() if iou >= 0.5 else side[0])
+        marks.append(mark or "-")
+    counts = "; ".join(f"{s} {sum(v >= 0 for v in x)}/{sum(v >= 0.5 for v in x)}/{len(x)}"
+                       for s, x in sorted(per.items(), reverse=True))
+    ious = "; ".join(f"{s} {np.mean([v for v in x if v >= 0]):.2f}" if any(v >= 0 for v in x) else f"{s} -"
+                     for s, x in sorted(per.items(), reverse=True))
+    return counts, ious, " ".join(marks)
 
 
 def main() -> None:
@@ -105,13 +108,13 @@ def main() -> None:
         ("hands video x1.5 lite", dict(mode="video", upscale=1.5)),
         ("hands image x1.5 full", dict(mode="image", upscale=1.5, model_complexity=1)),
     ]
-    print("| finder | set | hands found / drawn | mean IoU | per frame (R/L found, . missed, + extra) | ms/frame |")
+    print("| finder | set | found / IoU>=0.5 / drawn | mean IoU where found | per frame (R/L IoU>=0.5, r/l below, . missed) | ms/frame |")
     print("|---|---|---|---|---|---|")
     for name, opts in variants + [("colour detector (offline)", None)]:
         for sname, (frames, truth) in sets.items():
             found, dt = colour_boxes(frames) if opts is None else hand_model_boxes(frames, **opts)
-            nf, n, iou, marks = score(found, truth)
-            print(f"| {name} | {sname} | {nf}/{n} | {iou:.2f} | {marks} | {1000 * dt:.0f} |")
+            counts, ious, marks = score(found, truth)
+            print(f"| {name} | {sname} | {counts} | {ious} | {marks} | {1000 * dt:.0f} |")
 
 
 if __name__ == "__main__":
