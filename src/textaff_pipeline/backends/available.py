@@ -7,6 +7,9 @@ from typing import Any
 
 from .registry import PROVIDERS, options_from_config, registry
 
+# what detect.backend=auto runs on raw video (no detections file): the first that can run here
+AUTO_RAW_DETECTORS = ("hands", "offline")
+
 # the modules that register backends, and the config section each kind reads its options from
 KIND_SECTIONS = (("detector", "detect"), ("segmenter", "segment"), ("tracker", "track"),
                  ("detections_format", None))
@@ -34,11 +37,25 @@ def backend_report(config: Any = None) -> list[dict[str, Any]]:
     return rows
 
 
-def format_report(rows: list[dict[str, Any]]) -> str:
+def raw_video_detector(detect_cfg: Any = None) -> str:
+    """The detector `detect.backend=auto` runs on a video without a detections file: the hand
+    model ("hands") when it can run with these options, else the colour detector ("offline")."""
+    reg = registry("detector")
+    for name in AUTO_RAW_DETECTORS:
+        opts = options_from_config("detector", name, detect_cfg) if detect_cfg is not None else {}
+        if reg.check(name, **opts) is None:
+            return name
+    return AUTO_RAW_DETECTORS[-1]
+
+
+def format_report(rows: list[dict[str, Any]], config: Any = None) -> str:
     """A plain-text table of backend_report rows."""
     width = max([len(f"{r['kind']}/{r['name']}") for r in rows] + [8])
     lines = []
     for r in rows:
         tag = f"{r['kind']}/{r['name']}".ljust(width)
         lines.append(f"{tag}  {'yes' if r['available'] else 'no '}  {r['why']}".rstrip())
+    raw = raw_video_detector(getattr(config, "detect", None))
+    lines.append(f"\ndetect.backend=auto on raw video (no detections file) runs: {raw}"
+                 + ("" if raw == "hands" else " (the hand model cannot run: see detector/hands)"))
     return "\n".join(lines)

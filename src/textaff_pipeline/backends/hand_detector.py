@@ -63,6 +63,7 @@ class HandObjectParams:
     texture_level: float = 6.0  # Sobel magnitude (blurred grey levels) of a usable object pixel
     reach_frac: float = 1.2  # the search region: the hand's box grown by this
     tip_reach_frac: float = 0.2  # the grip zone: the hand's hull grown by this
+    grip_share: float = 0.05  # an object component has at least this share of its pixels in it
     hand_pad_frac: float = 0.12  # the hand's own pixels: its silhouette dilated by this
     min_object_frac: float = 0.15  # smallest object: this x scale^2 pixels
     colour_k: float = 2.5  # hand colour: within colour_k robust sigmas on each YCrCb channel
@@ -200,7 +201,7 @@ def _object_in_frame(k: int, f: int, lm_k: np.ndarray, lm_f: np.ndarray, blurred
         return None
     grip = grip_zone(lm_k, (h, w), p.tip_reach_frac)
     inside = np.bincount(lab[grip & (lab > 0)], minlength=n)  # (n,) pixels of each component in the grip
-    keep = [j for j in range(1, n) if inside[j] >= max(4, 0.2 * st[j, cv2.CC_STAT_AREA])]
+    keep = [j for j in range(1, n) if inside[j] >= max(4, p.grip_share * st[j, cv2.CC_STAT_AREA])]
     if not keep:
         return None
     obj = np.isin(lab, keep)

@@ -11,6 +11,10 @@ Backends (config `detect.backend`):
   on the clip's sampled frames;
 - "auto": "file" when the source has a detections file for the video, else "hands" when the
   hand model is installed, else "offline".
+
+Where the source carries its annotators' boxes (Ego4D FHO critical frames), they replace the
+backend's detections on those frames, after the backend's are checked against them
+(vision/annotated_boxes.py); `detect_source` then reads "<backend>+annotated".
 """
 
 from __future__ import annotations
@@ -19,20 +23,14 @@ from typing import Any, Mapping, Sequence
 
 from ..backends.detections_formats import load_detections
 from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
-from ..backends.registry import (
-    BackendUnavailable,
-    UnknownBackend,
-    create_from_config,
-    options_from_config,
-    registry,
-)
+from ..backends.available import raw_video_detector
+from ..backends.registry import BackendUnavailable, UnknownBackend, create_from_config
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
+from ..vision import annotated_boxes
 from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
 FILE = "file"
-AUTO_RAW = ("hands", "offline")  # what "auto" runs for a video without a detections file: the
-# first that can run here (the hand model when it is installed, else the colour detector)
 
 
 class DetectStage:
@@ -56,9 +54,7 @@ class DetectStage:
 
     def _raw_backend(self) -> str:
         if self._auto_raw is None:
-            reg = registry("detector")
-            self._auto_raw = next((n for n in AUTO_RAW if reg.check(n, **options_from_config(
-                "detector", n, self.cfg)) is None), AUTO_RAW[-1])
+            self._auto_raw = raw_video_detector(self.cfg)
         return self._auto_raw
 
     def _detector(self, name: str) -> Any:
@@ -102,6 +98,8 @@ class DetectStage:
                 raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "
                                 f"of detections for {len(state.frames)} frames")
             state.detections = dets
+        if annotated_boxes.apply(state, self.cfg.hand_threshold, self.cfg.object_threshold):
+            backend += "+annotated"
         pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
                                 self.cfg.object_threshold, require_touch=state.interaction != "tool")
         if pair is None or pair.obj is None:

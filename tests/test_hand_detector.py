@@ -1,0 +1,99 @@
+"""The "hands" detector (backends/hand_detector.py) with a stand-in hand model on frames whose
+truth is known: a textured object at rest until the hand takes it, then moving with the hand
+over a static textured background. And `detect.backend=auto`'s choice on raw video."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from textaff_pipeline.backends import available, hand_detector
+from textaff_pipeline.backends.hand_detector import HandObjectDetector
+from textaff_pipeline.types import Box
+from textaff_pipeline.vision.handobj import box_iou, interacting_pair
+from textaff_pipeline.vision.handpose import HandPose, hand_mask
+
+from test_handpose import _hand
+
+H, W, T = 240, 360, 10
+GRASP = 4  # the object rests in frames 0..3 and moves with the hand from frame 4 on
+STEP = np.array([14.0, -5.0])  # px per frame, hand and object together after the grasp
+
+
+def _scene():
+    """-> frames T x (H, W, 3) uint8, the object's true box per frame, the hand's landmarks."""
+    rng = np.random.default_rng(3)
+    bg = cv2.GaussianBlur(rng.integers(0, 255, (H, W, 3)).astype(np.uint8), (0, 0), 1.5)
+    obj = cv2.GaussianBlur(rng.integers(0, 255, (34, 34, 3)).astype(np.uint8), (0, 0), 1.0)
+    obj_tl = np.array([120.0, 120.0])
+    # the hand: fingertips on the object's right edge; it approaches, then carries the object
+    lm0 = _hand(0, 0, 40.0)
+    tips = lm0[[4, 8, 12]].mean(axis=0)
+    frames, boxes, hands = [], [], []
+    for k in range(T):
+        shift = STEP * max(0, k - GRASP + 1)
+        tl = obj_tl + shift
+        f = bg.copy()
+        x, y = tl.round().astype(int)
+        f[y:y + 34, x:x + 34] = obj
+        frames.append(f)
+        boxes.append(Box(x - 0.5, y - 0.5, x + 33.5, y + 33.5))
+        approach = np.array([6.0, 0.0]) * min(0, k - GRASP + 1)  # still coming in before the grasp
+        grip = tl + np.array([30.0, 17.0]) + approach
+        lm = lm0 - tips + grip
+        hands.append(lm)
+        skin = hand_mask(lm, (H, W), width_frac=0.3)  # the hand drawn over the scene, skin-coloured
+        f[skin] = np.clip(np.array([200, 150, 125]) + rng.normal(0, 4, (int(skin.sum()), 3)), 0, 255).astype(np.uint8)
+    return frames, boxes, hands
+
+
+class FakeHandModel:
+    """The hand model's interface: per frame, the hands found (here: the known landmarks)."""
+
+    def __init__(self, landmarks, missing=()):
+        self.landmarks, self.missing = landmarks, set(missing)
+
+    def estimate(self, frames):
+        return [[] if k in self.missing else [HandPose(lm.copy(), "right", 0.9)]
+                for k, lm in enumerate(self.landmarks[:len(frames)])]
+
+
+def test_the_object_moving_with_the_hand_is_found_and_carried_on_every_frame():
+    frames, boxes, hands = _scene()
+    det = HandObjectDetector(model=FakeHandModel(hands)).detect(frames, list(range(T)))
+    assert len(det) == T
+    for k in range(T):
+        assert len(det[k].objects) == 1, k
+        assert box_iou(det[k].objects[0].box, boxes[k]) > 0.6, (k, det[k].objects[0].box, boxes[k])
+        (h,) = det[k].hands
+        assert h.landmarks is not None and h.side == "right"
+        # in contact from a couple of frames before the object moves on
+        assert (h.state == "portable") == (k >= GRASP - 1 - 2)
+    pair = interacting_pair(det[GRASP + 2], 0.5, 0.5)
+    assert pair is not None and pair.obj is det[GRASP + 2].objects[0]
+
+
+def test_a_frame_where_the_hand_model_misses_the_hand_is_filled_from_its_neighbours():
+    frames, boxes, hands = _scene()
+    det = HandObjectDetector(model=FakeHandModel(hands, missing={GRASP + 2})).detect(frames, list(range(T)))
+    (h,) = det[GRASP + 2].hands
+    lm = np.asarray(h.landmarks)
+    np.testing.assert_allclose(lm, hands[GRASP + 2], atol=1e-6)  # linear motion: exact
+    assert h.score < 0.9  # an interpolated pose is worth less
+
+
+def test_nothing_moves_with_the_hand_gives_hands_and_no_object():
+    frames, _, hands = _scene()
+    still = [frames[0]] * T  # the object never moves, the hand does
+    det = HandObjectDetector(model=FakeHandModel(hands)).detect(still, list(range(T)))
+    assert all(len(d.objects) == 0 for d in det)
+    assert all(len(d.hands) == 1 and d.hands[0].state == "none" for d in det)
+
+
+def test_auto_runs_the_hand_model_when_it_can_else_the_colour_detector(monkeypatch):
+    assert available.raw_video_detector() == "hands"
+    monkeypatch.setattr(hand_detector, "hand_model_problem", lambda *a, **k: "mediapipe not installed")
+    assert available.raw_video_detector() == "offline"
+    rows = available.backend_report()
+    assert any(r["name"] == "hands" and not r["available"] and "mediapipe" in r["why"] for r in rows)
+    assert available.format_report(rows).rstrip().endswith("(the hand model cannot run: see detector/hands)")
