@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -13,6 +12,7 @@ import typer
 
 from .commands.common import config_or_fail, fail, parse_sets, refuse_unreadable, setup_logging, source_clips_or_fail
 from .commands.interrupt import stop_on_interrupt
+from .commands.progress import echo_problems, progress_view, rerun_hint
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Build text-driven affordance tuples (contact heatmaps + trajectories) from egocentric video.")
@@ -42,10 +42,11 @@ def _executor(kind: Optional[str], config: Optional[Path], sets: list[str], retr
 
 
 def _run_units(ex: Any, ecfg: Any, run_dir: Path, units: list, on_clip: Any,
-               pass_name: str = "all") -> tuple[list, dict]:
+               pass_name: str = "all", on_status: Any = None) -> tuple[list, dict]:
     from .executors.base import run_with_retries
 
-    return run_with_retries(ex, run_dir, units, on_clip=on_clip, retries=ecfg.retries, pass_name=pass_name)
+    return run_with_retries(ex, run_dir, units, on_clip=on_clip, retries=ecfg.retries, pass_name=pass_name,
+                            on_status=on_status)
 
 
 @app.command()
@@ -78,8 +79,6 @@ def build(
     """Build (or resume) a run: only units without a done marker (for --pass cpu: without a cpu
     pass marker either) are run."""
     _setup_logging(verbose)
-    from tqdm import tqdm
-
     from .build import BuildSpec, ExtendRefused, RunCreateError, RunMismatch, extend_run, new_source_clips, open_run
     from .config import ConfigError, load_config
     from .io.debug import DebugPolicy
@@ -139,15 +138,13 @@ def build(
     todo = st.clips_total - st.clips_ok - st.clips_failed
     typer.echo(f"{'new' if created else 'resuming'} run {layout.root}: {st.clips_total} clips, "
                f"{len(pending)} unit(s) pending" + ("" if pass_ == "all" else f"; {describe_pass(cfg, pass_)}"))
-    with stop_on_interrupt(layout, chash), \
-            tqdm(total=max(todo, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
-        results, problems = _run_units(ex, ecfg, layout.root, pending, lambda cid, ok: bar.update(1), pass_)
+    with stop_on_interrupt(layout, chash), progress_view(todo, verbose) as view:
+        results, problems = _run_units(ex, ecfg, layout.root, pending, view.clip, pass_, on_status=view.status)
     st = run_status(layout, chash)
     wait_gpu = f"; {len(st.units_pending_gpu)} unit(s) wait for their gpu pass" if st.units_pending_gpu else ""
     typer.echo(f"done: {st.clips_ok} ok, {st.clips_failed} failed, {st.clips_pending} pending "
                f"({st.shards_done}/{st.shards_total} shards){wait_gpu}")
-    for unit, why in sorted(problems.items()):
-        typer.echo(f"unit {unit} did not finish: {why}", err=True)
+    echo_problems(problems, next_step=rerun_hint(layout.root, executor_config, ecfg.kind))
     if problems:
         raise typer.Exit(1)
 
@@ -156,7 +153,7 @@ def build(
 def status(run: Path = typer.Argument(..., help="Run folder."),
            as_json: bool = typer.Option(False, "--json", help="Machine-readable output.")) -> None:
     """Shards done/pending/failed and clips ok/failed by stage, read from the run folder alone."""
-    from .executors.base import pid_alive, read_progress
+    from .executors.base import heartbeat_state, pid_alive, read_progress
     from .io.integrity import RunFileError
     from .io.layout import RunLayout
     from .runner import load_run_config
@@ -183,7 +180,7 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         "unreadable": st.unreadable,
         "running": [{"unit": p.unit, "executor": p.executor, "host": p.host, "pid": p.pid, "job_id": p.job_id,
                      "clips_done": p.clips_done, "seconds_since_update": round(time.time() - p.updated_at),
-                     "alive": pid_alive(p)} for p in read_progress(run)],
+                     "alive": pid_alive(p), "state": heartbeat_state(p)} for p in read_progress(run)],
     }
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
@@ -205,9 +202,10 @@ def status(run: Path = typer.Argument(..., help="Run folder."),
         typer.echo(f"  error type {k}: {v}")
     for r in doc["running"]:
         job = f" ({r['executor']} job {r['job_id']})" if r["job_id"] else f" ({r['executor']})"
-        gone = " - worker gone, unit pending" if r["alive"] is False else ""
-        typer.echo(f"running: {r['unit']} on {r['host']}{job}: {r['clips_done']} clip(s), "
-                   f"updated {r['seconds_since_update']} s ago{gone}")
+        gone = {"gone": " - worker gone, unit pending",
+                "stale": " - stale heartbeat (its worker is gone or stuck), unit pending"}.get(r["state"], "")
+        typer.echo(f"{'running' if r['state'] == 'running' else r['state']}: {r['unit']} on {r['host']}{job}: "
+                   f"{r['clips_done']} clip(s), updated {r['seconds_since_update']} s ago{gone}")
     for line in st.unreadable:  # their clips count as pending above
         typer.echo(f"unreadable: {line}", err=True)
     if st.unreadable:

@@ -4,7 +4,6 @@ slurm, ray) — flags -> calls. `textaff build --executor ...` creates the folde
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -13,6 +12,7 @@ import typer
 from .common import fail as _fail
 from .common import parse_sets, refuse_unreadable, setup_logging
 from .interrupt import stop_on_interrupt
+from .progress import echo_problems, progress_view, rerun_hint
 
 
 def register(app: typer.Typer) -> None:
@@ -79,12 +79,9 @@ def register(app: typer.Typer) -> None:
         if not units:
             typer.echo("nothing pending" + ("" if pass_ == "all" else f" ({describe_pass(cfg, pass_)})"))
             return
-        from tqdm import tqdm
-
-        with stop_on_interrupt(layout, chash), \
-                tqdm(total=max(st.clips_pending, 0), unit="clip", disable=not sys.stderr.isatty() and not verbose) as bar:
-            results, problems = run_with_retries(ex, layout.root, units, on_clip=lambda cid, ok: bar.update(1),
-                                                 retries=ecfg.retries, pass_name=pass_)
+        with stop_on_interrupt(layout, chash), progress_view(st.clips_pending, verbose) as view:
+            results, problems = run_with_retries(ex, layout.root, units, on_clip=view.clip, retries=ecfg.retries,
+                                                 pass_name=pass_, on_status=view.status)
         st = run_status(layout, chash)
         doc = {"executor": ecfg.kind, "pass": pass_, "units_run": len(units), "units_done": len(results),
                "units_pending_gpu": st.units_pending_gpu, "problems": problems,
@@ -95,7 +92,6 @@ def register(app: typer.Typer) -> None:
         else:
             typer.echo(f"{ecfg.kind}: {len(results)}/{len(units)} unit(s) finished; now {st.clips_ok} ok, "
                        f"{st.clips_failed} failed, {st.clips_pending} pending of {st.clips_total}")
-            for unit, why in sorted(problems.items()):
-                typer.echo(f"unit {unit} did not finish: {why}", err=True)
+            echo_problems(problems, next_step=rerun_hint(layout.root, executor_config, ecfg.kind, retry_failed))
         if problems:
             raise typer.Exit(1)

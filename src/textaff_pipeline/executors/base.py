@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 import json
 import logging
 import os
 import socket
+import threading
 import time
 import traceback
 from contextlib import contextmanager
@@ -141,24 +143,51 @@ class UnitProgress:
     pass_name: str = ALL  # "all" | "cpu" | "gpu"
 
 
+HEARTBEAT_S = 15.0  # a worker rewrites its progress file at least this often, mid-clip too
+STALE_S = 60.0  # a progress file older than this is a stale heartbeat: its worker is gone or stuck
+
+
 class _ProgressWriter:
+    """progress/<unit>.json: written at the start, after each clip, and every HEARTBEAT_S by a
+    daemon thread (a clip may take minutes), so that an old `updated_at` means the worker is gone."""
+
     def __init__(self, layout: RunLayout, unit: str, executor: str, pass_name: str = ALL):
         self.path = progress_dir(layout) / f"{unit}.json"
         self.doc = {"unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
                     "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
                     "clips_done": 0, "clips_failed": 0, "pass_name": pass_name}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat: threading.Thread | None = None
 
     def write(self) -> None:
-        self.doc["updated_at"] = time.time()
-        write_json(self.path, self.doc)
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self.doc["updated_at"] = time.time()
+            write_json(self.path, self.doc)
+        if self._beat is None:
+            self._beat = threading.Thread(target=self._heartbeat, name=f"textaff-heartbeat-{self.doc['unit']}",
+                                          daemon=True)
+            self._beat.start()
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S):
+            try:
+                self.write()
+            except OSError as e:  # the next clip's write says it again; the unit goes on
+                log.warning("progress heartbeat of %s: %s", self.path.name, e)
 
     def clip(self, ok: bool) -> None:
-        self.doc["clips_done"] += 1
-        self.doc["clips_failed"] += 0 if ok else 1
+        with self._lock:
+            self.doc["clips_done"] += 1
+            self.doc["clips_failed"] += 0 if ok else 1
         self.write()
 
     def remove(self) -> None:
-        self.path.unlink(missing_ok=True)
+        with self._lock:
+            self._stop.set()
+            self.path.unlink(missing_ok=True)
 
 
 def _scheduler_job_id() -> str | None:
@@ -185,6 +214,15 @@ def read_progress(run_dir: str | Path) -> list[UnitProgress]:
         except (OSError, ValueError, KeyError, TypeError):
             continue  # removed or replaced while reading
     return out
+
+
+def heartbeat_state(progress: UnitProgress, now: float | None = None) -> str:
+    """"running", "stale" (no heartbeat for STALE_S: its worker is gone, stopped or cut off; the
+    unit stays pending) or "gone" (its pid is dead on this host)."""
+    if pid_alive(progress) is False:
+        return "gone"
+    age = (time.time() if now is None else now) - progress.updated_at
+    return "stale" if age > STALE_S else "running"
 
 
 def pid_alive(progress: UnitProgress) -> bool | None:
@@ -254,14 +292,18 @@ def report_clips(run_dir: str | Path, unit_name: str, on_clip: Tick | None) -> N
 
 def run_with_retries(executor: Executor, run_dir: str | Path, units: Sequence[Unit],
                      on_clip: Tick | None = None, retries: int = 0,
-                     pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+                     pass_name: str = ALL, on_status: Callable[[Any], None] | None = None
+                     ) -> tuple[list[UnitResult], Problems]:
     """Run `pass_name` of `units`, then up to `retries` more rounds over those of them that the
     run folder still lists as not done for that pass, leaving out the ones another process holds
-    (its launch owns them)."""
+    (its launch owns them). `on_status` gets a waiting.WaitStatus now and then from executors
+    whose tasks run elsewhere (their `run` takes on_status)."""
     layout = RunLayout(Path(run_dir))
     cfg, config_hash = load_run_config(layout)
     check_pass_name(pass_name)
-    kwargs = {} if pass_name == ALL else {"pass_name": pass_name}  # executors written before passes
+    kwargs: dict[str, Any] = {} if pass_name == ALL else {"pass_name": pass_name}  # executors written before passes
+    if on_status is not None and "on_status" in inspect.signature(executor.run).parameters:
+        kwargs["on_status"] = on_status
 
     def is_done(u: Unit) -> bool:
         return pass_done(layout, cfg, u, config_hash, pass_name)
@@ -332,6 +374,9 @@ class SlurmSettings:
     python: str | None = None  # command that runs Python on the nodes (default: this interpreter's path)
     additional: dict[str, Any] = field(default_factory=dict)  # other sbatch flags, e.g. {"mail-type": "END"}
     poll_s: float = 30.0  # how often the submitting process looks at the jobs (local/debug: 0.2)
+    # a task out of squeue (or listed there as ended) with no result and no heartbeat in progress/
+    # for this long is gone (cancelled, node lost): its units end the launch as died, pending
+    gone_after_s: float = 60.0
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +29,9 @@ from typing import Any, Sequence
 
 from ..runner import UnitResult
 from ..state import Unit
-from .base import (ALL, DIED, DONE, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick, collect,
-                   register_executor, report_clips, run_resources, run_shard)
+from .base import (ALL, DIED, DONE, STALE_S, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick,
+                   collect, register_executor, run_resources, run_shard)
+from .waiting import ClipTicker, GoneWatch, StatusTick, WaitStatus, heartbeats, task_counts
 
 log = logging.getLogger(__name__)
 
@@ -150,19 +152,94 @@ def submit(run_dir: str | Path, plan: JobPlan) -> list[Any]:
     return jobs
 
 
+# squeue states of a task that is still the scheduler's business (anything else, or absent: ended)
+ACTIVE_STATES = frozenset({"PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "REQUEUED", "REQUEUE_FED",
+                           "REQUEUE_HOLD", "RESIZING", "SUSPENDED", "STOPPED", "SIGNALING", "STAGE_OUT",
+                           "RESV_DEL_HOLD", "SPECIAL_EXIT"})
+STATUS_EVERY_S = 10.0  # how often a waiting launch reports its status (a log line is printed once a minute)
+
+
+def expand_task_ids(token: str) -> list[str]:
+    """squeue's %i of an array: "12_3" or a still-pending range "12_[4-6,9%2]" -> ["12_4", ...]."""
+    job, sep, rest = token.partition("_")
+    if not sep or not rest.startswith("["):
+        return [token]
+    out = []
+    for part in rest.strip("[]").split("%")[0].split(","):
+        lo, _, hi = part.partition("-")
+        if lo.isdigit() and (not hi or hi.isdigit()):
+            out += [f"{job}_{i}" for i in range(int(lo), int(hi or lo) + 1)]
+    return out
+
+
+def parse_squeue(text: str) -> dict[str, str]:
+    """`squeue -h -r -o "%i %T"` -> {task id: state}."""
+    out: dict[str, str] = {}
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 2:
+            for task in expand_task_ids(parts[0]):
+                out[task] = parts[1].upper()
+    return out
+
+
+def queue_states(array_ids: Sequence[str], timeout_s: float = 30.0) -> dict[str, str] | None:
+    """The queue's view of these arrays' tasks ({task id: state}; a task it no longer lists is
+    absent), or None when squeue cannot answer (the controller is down: nothing is concluded)."""
+    if not array_ids:
+        return {}
+    cmd = ["squeue", "-h", "-r", "-o", "%i %T", "-j", ",".join(sorted(set(array_ids)))]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        log.warning("squeue failed (%s); cannot tell whether the tasks are still queued", e)
+        return None
+    if proc.returncode != 0:
+        if "invalid job id" in proc.stderr.lower():  # every job of the list has left the controller
+            return {}
+        log.warning("squeue failed (%s); cannot tell whether the tasks are still queued",
+                    proc.stderr.strip().splitlines()[0] if proc.stderr.strip() else proc.returncode)
+        return None
+    return parse_squeue(proc.stdout)
+
+
 def wait(run_dir: str | Path, jobs: Sequence[Any], plan: JobPlan, poll_s: float,
-         on_clip: Tick | None = None) -> tuple[list[UnitResult], Problems]:
+         on_clip: Tick | None = None, on_status: StatusTick | None = None,
+         gone_after_s: float = 60.0) -> tuple[list[UnitResult], Problems]:
     """Collect the tasks' outcomes as they finish; a task that ended without returning (killed,
-    out of memory, requeued too often) leaves its unfinished units as DIED problems."""
+    out of memory, requeued too often) leaves its unfinished units as DIED problems. On Slurm a
+    task is over when its result file is there, or when it has left the queue (squeue: no
+    accounting, no sacct needed) without a result and with no fresh heartbeat for `gone_after_s`:
+    cancelled, failed, or its node lost."""
     outcomes: list[ShardOutcome] = []
-    pending = {id(j): (j, units) for j, units in zip(jobs, plan.tasks)}
+    pending = {j.job_id: (j, units) for j, units in zip(jobs, plan.tasks)}
+    task_units = {j.job_id: list(units) for j, units in zip(jobs, plan.tasks)}
+    all_units = [u for units in plan.tasks for u in units]
+    finished_tasks: set[str] = set()
+    watch = GoneWatch(gone_after_s)
+    ticker = ClipTicker(run_dir, on_clip)
+    last_status = 0.0
     while pending:
-        finished = [k for k, (j, _) in pending.items() if j.done()]
-        if not finished:
+        now = time.time()
+        if on_status is not None or on_clip is not None:
+            ticker.from_heartbeats(all_units)
+        if on_status is not None and now - last_status >= STATUS_EVERY_S:
+            last_status = now
+            counts = task_counts(task_units, finished_tasks, heartbeats(run_dir), now, STALE_S)
+            on_status(WaitStatus(*counts, ticker.clips_done, ticker.clips_failed))
+        gone: dict[str, str] = {}
+        if plan.cluster == "slurm":  # a result file, or the queue: submitit's done() would ask sacct
+            finished = [k for k, (j, _) in pending.items() if _has_result(j)]
+            if not finished:
+                gone = _gone_tasks(run_dir, pending, watch, now)
+        else:
+            finished = [k for k, (j, _) in pending.items() if j.done()]
+        if not finished and not gone:
             time.sleep(poll_s)
             continue
         for k in finished:
             job, units = pending.pop(k)
+            finished_tasks.add(k)
             try:
                 if plan.cluster == "local" and not job.paths.result_pickle.exists():
                     # on a local filesystem a finished job without a result died; submitit would
@@ -174,9 +251,37 @@ def wait(run_dir: str | Path, jobs: Sequence[Any], plan: JobPlan, poll_s: float,
                 got = [ShardOutcome(u, DIED, message=f"died: job {job.job_id} ended: {reason}") for u in units]
             for o in got:
                 if o.status == DONE:
-                    report_clips(run_dir, o.unit, on_clip)
+                    ticker.finished(o.unit)
             outcomes += got
+        for k, state in gone.items():
+            job, units = pending.pop(k)
+            finished_tasks.add(k)
+            log.info("Slurm task %s left the queue (%s) without a result; no heartbeat for %g s", k, state,
+                     gone_after_s)
+            outcomes += [ShardOutcome(u, DIED, message=f"died: Slurm task {k} left the queue ({state}) without a "
+                                      f"result and no heartbeat for {gone_after_s:g} s (cancelled, or its node "
+                                      "was lost)") for u in units]
     return collect(outcomes)
+
+
+def _has_result(job: Any) -> bool:
+    folder = job.paths.folder
+    try:  # refresh a shared filesystem's attribute cache, as submitit does
+        folder.chmod(folder.stat().st_mode)
+    except OSError:
+        pass
+    return job.paths.result_pickle.exists()
+
+
+def _gone_tasks(run_dir: str | Path, pending: dict[str, tuple[Any, list[str]]], watch: GoneWatch,
+                now: float) -> dict[str, str]:
+    """{task id: its last queue state} of the pending tasks found gone."""
+    states = queue_states([k.split("_")[0] for k in pending])
+    if states is None:
+        return {}
+    in_queue = {k: states.get(k) in ACTIVE_STATES for k in pending}
+    units = {k: us for k, (_, us) in pending.items()}
+    return {k: states.get(k, "not listed").lower() for k in watch.gone(now, in_queue, units, heartbeats(run_dir))}
 
 
 class SlurmExecutor:
@@ -189,11 +294,11 @@ class SlurmExecutor:
         return plan_jobs(run_dir, units, self.settings, pass_name=pass_name)
 
     def run(self, run_dir: str | Path, units: Sequence[Unit], on_clip: Tick | None = None,
-            pass_name: str = ALL) -> tuple[list[UnitResult], Problems]:
+            pass_name: str = ALL, on_status: StatusTick | None = None) -> tuple[list[UnitResult], Problems]:
         plan = self.plan(run_dir, units, pass_name)
         jobs = submit(run_dir, plan)
         poll = self.settings.poll_s if self.settings.cluster == "slurm" else min(self.settings.poll_s, 0.2)
-        return wait(run_dir, jobs, plan, poll, on_clip)
+        return wait(run_dir, jobs, plan, poll, on_clip, on_status, self.settings.gone_after_s)
 
 
 @register_executor("slurm")
