@@ -43,7 +43,7 @@ def built_runs(tmp_path_factory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
-def test_build_writes_schema_v1_tuples(built_runs, layout):
+def test_build_writes_schema_v2_tuples(built_runs, layout):
     run = built_runs[layout]
     done = sorted(p.stem for p in (run / "done").glob("*.json"))
     assert done, "no done markers"
@@ -67,7 +67,7 @@ def test_build_writes_schema_v1_tuples(built_runs, layout):
     assert heat.shape == (row["height"], row["width"]) and heat.max() == pytest.approx(1.0, abs=1 / 255)
     assert row["interaction"] in ("hand", "tool")
     assert len(row["trajectory"]) == len(row["trajectory_t"]) >= 3
-    assert row["schema_version"] == 1
+    assert row["schema_version"] == 2
 
 
 def test_status_reads_the_run_folder(built_runs):

@@ -9,7 +9,8 @@ Each item is a dict:
     heatmap  (1, H, W) float32 in [0, 1]   the contact heatmap (8-bit PNG in the shard)
     params   (10,) float32                 the trajectory in the paper's learning encoding
                                            (vision.encoding.encode, names ENCODING_NAMES)
-    text     str                           the narration
+    text     str                           the tuple's `text`: the narration cleaned for learning
+                                           (Ego4D markup removed); a schema-v1 shard's narration
     clip_id, video_id, interaction ("hand" | "tool"), tool (str | None), verb (str | None)
     size     (2,) int64                    (w, h) of the stored image, before any resize
 
@@ -78,7 +79,7 @@ __all__ = [
 
 DEFAULT_SPLITS: dict[str, float] = {"train": 0.9, "val": 0.1}
 PARAM_COLUMNS = ("traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi", "traj_b", "traj_phi")
-COLUMNS = ("clip_id", "video_id", "narration", "interaction", "tool", "verb", "width", "height", "image",
+COLUMNS = ("clip_id", "video_id", "narration", "text", "interaction", "tool", "verb", "width", "height", "image",
            "heatmap") + PARAM_COLUMNS
 FILTER_COLUMNS = ("clip_id", "video_id")
 
@@ -141,7 +142,7 @@ def decode_tuple(
         "image": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div_(255.0),
         "heatmap": torch.from_numpy(np.ascontiguousarray(heat, dtype=np.float32))[None],
         "params": torch.from_numpy(vec.astype(np.float32)),
-        "text": row["narration"],
+        "text": row["narration"] if row.get("text") is None else row["text"],  # v1 shards: no text
         "clip_id": row["clip_id"],
         "video_id": row["video_id"],
         "interaction": row["interaction"],

@@ -22,7 +22,7 @@ from .io import integrity
 from .io.atomic import write_json
 from .io.integrity import RunFileError, repair_remedy
 from .io.layout import RunLayout
-from .io.parquet import ERROR_SCHEMA, TUPLE_SCHEMA
+from .io.parquet import ERROR_SCHEMA, TUPLE_SCHEMA, V2_COLUMNS, readable_columns, with_v2_columns
 
 
 @dataclass(frozen=True)
@@ -277,8 +277,17 @@ def read_tuples(run_dir: str | Path, columns: list[str] | None = None) -> pa.Tab
     layout = RunLayout(Path(run_dir))
     tables = []
     for unit in done_units(layout):
-        tables.append(integrity.read_table(layout.root, done_marker(layout, unit), layout.shard(unit),
-                                           columns=columns, full=True))
+        path = layout.shard(unit)
+        ask = columns
+        if columns is not None and set(columns) & set(V2_COLUMNS):  # a v1 shard lacks them
+            try:
+                ask = readable_columns(pq.read_schema(path).names, columns)
+            except (pa.ArrowException, OSError):
+                pass  # read_table says what is wrong with the file
+        t = integrity.read_table(layout.root, done_marker(layout, unit), path, columns=ask, full=True)
+        if t.column_names != list(TUPLE_SCHEMA.names if columns is None else columns):
+            t = with_v2_columns(t, columns)  # schema v1: text = narration, the check columns null
+        tables.append(t)
     if not tables:
         schema = TUPLE_SCHEMA if columns is None else pa.schema([TUPLE_SCHEMA.field(c) for c in columns])
         return schema.empty_table()

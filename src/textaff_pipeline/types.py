@@ -89,6 +89,21 @@ class ClipRef:
     detections_frame_base: int = 0
     frame_base: int = 0  # index of the first frame (1 for EPIC frame folders / detections)
     frame_pattern: str = "frame_{:010d}.jpg"  # used when video_path is a folder
+    # The text for learning and for classify: the narration without a dataset's markup (Ego4D:
+    # sources/ego4d.clean_ego4d_text); None = the narration itself. text_context: the context
+    # cleaned the same way (None = context).
+    text: str | None = None
+    text_context: tuple[str, ...] | None = None
+    # Boxes a dataset's annotators drew on some frames of the video (Ego4D FHO critical frames),
+    # as JSON (vision/annotated_boxes.py: encode_frames / decode_frames); None = none.
+    annotated_boxes: str | None = None
+
+    def __post_init__(self) -> None:  # defaults that depend on other fields; lists from Parquet as tuples
+        object.__setattr__(self, "context", tuple(self.context or ()))
+        if self.text is None:
+            object.__setattr__(self, "text", self.narration)
+        ctx = self.context if self.text_context is None else tuple(self.text_context)
+        object.__setattr__(self, "text_context", ctx)
 
 
 @dataclass

@@ -1,4 +1,10 @@
-"""Parquet schema v1 of the tuples (the public contract) and of the error rows.
+"""Parquet schema v2 of the tuples (the public contract) and of the error rows.
+
+v2 (over v1): `text`, the narration cleaned for learning (Ego4D markup removed; the narration
+itself for other sources), beside `narration` as annotated; and the annotators'-box check
+columns `annot_frames, annot_hand_iou, annot_object_iou, annot_active_match`
+(vision/annotated_boxes.py). Readers of v1 shards (`with_v2_columns`): a missing `text` reads as
+the narration, the missing check columns as nulls.
 
 Coordinates are pixels of the stored F_obs image (x right, y down); `trajectory_t` runs 0..1
 over the tracking window; angles are radians. `image` is JPEG bytes of F_obs (RGB), `heatmap`
@@ -34,7 +40,8 @@ TUPLE_SCHEMA = pa.schema(
         ("clip_id", pa.string()),
         ("source", pa.string()),
         ("video_id", pa.string()),
-        ("narration", pa.string()),
+        ("narration", pa.string()),  # as annotated
+        ("text", pa.string()),  # the narration cleaned for learning (v2)
         ("context", pa.list_(pa.string())),
         ("verb", pa.string()),
         ("noun", pa.string()),
@@ -71,6 +78,11 @@ TUPLE_SCHEMA = pa.schema(
         ("contact_pixels", pa.int32()),
         ("track_points", pa.int32()),  # points tracked at the start of the window
         ("track_valid", pa.float32()),  # share of window frames with a valid contact-point estimate
+        # the detector against the annotators' boxes on the sampled frames that have them (v2)
+        ("annot_frames", pa.int32()),
+        ("annot_hand_iou", pa.float64()),
+        ("annot_object_iou", pa.float64()),
+        ("annot_active_match", pa.bool_()),
         ("flags", pa.list_(pa.string())),
         ("classify_source", pa.string()),
         ("detect_source", pa.string()),
@@ -155,6 +167,7 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
         "source": ref.source,
         "video_id": ref.video_id,
         "narration": ref.narration,
+        "text": ref.text,
         "context": list(ref.context),
         "verb": ref.verb,
         "noun": ref.noun,
@@ -190,6 +203,10 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
         "contact_pixels": int(q.get("contact_pixels", 0)),
         "track_points": int(q.get("track_points", 0)),
         "track_valid": float(q.get("track_valid", 0.0)),
+        "annot_frames": int(q.get("annot_frames") or 0),
+        "annot_hand_iou": q.get("annot_hand_iou"),
+        "annot_object_iou": q.get("annot_object_iou"),
+        "annot_active_match": q.get("annot_active_match"),
         "flags": [str(f) for f in q.get("flags", [])],
         "classify_source": state.classify_source,
         "detect_source": q.get("detect_source"),
@@ -197,6 +214,40 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
     }
     row["flags"] = with_doubt_flags(row["flags"], row)  # quality.py: the report's doubtful marks
     return row
+
+
+V2_COLUMNS = ("text", "annot_frames", "annot_hand_iou", "annot_object_iou", "annot_active_match")
+
+
+def readable_columns(file_columns: Sequence[str], columns: Sequence[str] | None) -> list[str] | None:
+    """The columns to ask a shard for so that `with_v2_columns` can give `columns`: the v2
+    columns it lacks left out (and `narration` added for a missing `text`)."""
+    if columns is None:
+        return None
+    have = set(file_columns)
+    out = [c for c in columns if c in have or c not in V2_COLUMNS]
+    if "text" in columns and "text" not in have and "narration" not in out:
+        out.append("narration")
+    return out
+
+
+def with_v2_columns(table: pa.Table, columns: Sequence[str] | None = None) -> pa.Table:
+    """A table read from a v1 shard as v2: `text` = the narration, the check columns null, each at
+    its place in TUPLE_SCHEMA; `columns` (None: the whole schema) says which to give, in order."""
+    want = list(TUPLE_SCHEMA.names if columns is None else columns)
+    n = table.num_rows
+    cols = []
+    for c in want:
+        if c in table.column_names:
+            cols.append(table.column(c))
+        elif c == "text" and "narration" in table.column_names:
+            cols.append(table.column("narration"))
+        elif c in V2_COLUMNS:
+            cols.append(pa.nulls(n, TUPLE_SCHEMA.field(c).type))
+        else:
+            raise KeyError(f"column {c!r} is not in the shard")
+    fields = [TUPLE_SCHEMA.field(c) if c in TUPLE_SCHEMA.names else table.schema.field(c) for c in want]
+    return pa.Table.from_arrays([col.cast(f.type) for col, f in zip(cols, fields)], schema=pa.schema(fields))
 
 
 def tuples_table(rows: Sequence[dict[str, Any]]) -> pa.Table:

@@ -84,7 +84,10 @@ def build_classifier(cfg: ClassifyConfig, run_dir: str | Path | None = None) -> 
 
 
 def request_for(ref: ClipRef) -> ClassifyRequest:
-    return ClassifyRequest(ref.narration, tuple(ref.context))
+    """What the classifier reads: the clip's clean text and its context cleaned the same way
+    (ClipRef.text / text_context; the narration and context as annotated where a source has no
+    markup to remove)."""
+    return ClassifyRequest(ref.text or ref.narration, tuple(ref.text_context or ()))
 
 
 def _answers(backend: ClassifierBackend, requests: Sequence[ClassifyRequest]) -> list[Classification]:

@@ -70,7 +70,7 @@ log = logging.getLogger(__name__)
 __all__ = ["DECODE_MODES", "PredictResult", "decode_prediction", "load_trained", "pair_length", "predict_run",
            "predict_source", "prediction_record", "source_rows"]
 
-KEPT_COLUMNS = ("clip_id", "source", "video_id", "narration", "context", "verb", "noun", "interaction", "tool",
+KEPT_COLUMNS = ("clip_id", "source", "video_id", "narration", "text", "context", "verb", "noun", "interaction", "tool",
                 "t_obs", "t_inter", "frame_obs", "frame_inter", "width", "height", "classify_source")
 READ_COLUMNS = list(KEPT_COLUMNS) + ["image", "heatmap", "traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi",
                                      "traj_b", "traj_phi"]
@@ -137,6 +137,8 @@ def prediction_record(row: Mapping[str, Any], heat: np.ndarray, vec: np.ndarray,
     p = decode_prediction(vec, (w, h), a_max_frac, b_max_frac, decode_mode)
     t = np.linspace(0.0, 1.0, int(n_curve_points))
     rec: dict[str, Any] = {c: row.get(c) for c in KEPT_COLUMNS}
+    if rec["text"] is None:  # a schema-v1 shard: its narration
+        rec["text"] = rec["narration"]
     rec.update({
         "image": row.get("image") if keep_image else None,
         "heatmap": encode_heatmap(full),
@@ -199,7 +201,7 @@ def source_rows(refs: Sequence[ClipRef], frame_size: tuple[int, int], classify: 
             fps = reader.fps
             batch.append({
                 "clip_id": ref.clip_id, "source": ref.source, "video_id": ref.video_id, "narration": ref.narration,
-                "context": list(ref.context), "verb": ref.verb, "noun": ref.noun,
+                "text": ref.text, "context": list(ref.context), "verb": ref.verb, "noun": ref.noun,
                 "interaction": None, "tool": None, "classify_source": None, **labels.get(ref.clip_id, {}),
                 "t_obs": float(ref.t_obs), "t_inter": float(ref.t_inter), "frame_obs": int(got.indices[0]),
                 "frame_inter": int(nearest_index(ref.t_inter, fps, reader.frame_base)),

@@ -151,10 +151,12 @@ def ablate_text(narration: str, mode: str = "full", verb: str | None = None, nou
 
 
 def texts_for_rows(rows: list[Mapping[str, object]], mode: str) -> dict[str, str]:
-    """clip_id -> the model's text, from rows with clip_id, narration and (optionally) verb, noun,
-    tool (the tuple schema's columns)."""
+    """clip_id -> the model's text, from rows with clip_id, text (the narration cleaned for
+    learning; rows without it: the narration) and (optionally) verb, noun, tool (the tuple
+    schema's columns)."""
     out = {}
     for r in rows:
-        out[str(r["clip_id"])] = ablate_text(str(r.get("narration") or ""), mode, r.get("verb"), r.get("noun"),
+        text = r.get("text") if r.get("text") is not None else r.get("narration")
+        out[str(r["clip_id"])] = ablate_text(str(text or ""), mode, r.get("verb"), r.get("noun"),
                                              r.get("tool"))  # type: ignore[arg-type]
     return out

@@ -62,7 +62,7 @@ log = logging.getLogger(__name__)
 __all__ = ["IDENTITY_FIELDS", "TrainConfig", "TrainConfigMismatch", "TrainResult", "amp_context", "evaluate_model",
            "format_record", "lr_factor", "pick_device", "train"]
 
-TEXT_COLUMNS = ["clip_id", "video_id", "narration", "verb", "noun", "tool", "width", "height"]
+TEXT_COLUMNS = ["clip_id", "video_id", "narration", "text", "verb", "noun", "tool", "width", "height"]
 
 
 @dataclass
