@@ -276,10 +276,14 @@ def test_ego4d_layout_and_errors(tmp_path):
 
 
 def test_clean_ego4d_text():
-    assert clean_ego4d_text("#C C opens a door") == "C opens a door"
-    assert clean_ego4d_text("#C C cuts the onion #unsure") == "C cuts the onion"
+    # the wearer's "#C C" subject dropped, the verb as annotated; "#unsure" -> "something"
+    assert clean_ego4d_text("#C C lifts the cup") == "lifts the cup"
+    assert clean_ego4d_text("#C C opens a door") == "opens a door"  # the real narration.json record
+    assert clean_ego4d_text("#c c picks #unsure from the floor") == "picks something from the floor"
+    # another person's action: the mark dropped, the person kept; a later "#C" loses its mark only
     assert clean_ego4d_text("#O man X gives #c C a cup") == "man X gives C a cup"
     assert clean_ego4d_text("#Cook C") == "#Cook C"  # only whole tokens
+    assert clean_ego4d_text("#C C") == "#C C"  # nothing left: kept as annotated
 
 
 # ------------------------------------------------------------------------------------ local

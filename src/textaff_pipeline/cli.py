@@ -69,6 +69,8 @@ def build(
     shard_size: Optional[int] = typer.Option(None, "--shard-size", help="Clips per shard."),
     split: Optional[str] = typer.Option(None, "--split", help="epic: train | validation | all."),
     times: Optional[str] = typer.Option(None, "--times", help="ego4d: start-end | critical."),
+    videos: Optional[str] = typer.Option(None, "--videos", help="ego4d: full_scale (v2/full_scale/<video_uid>.mp4) "
+                                         "| clips (canonical clips, v2/clips/<clip_uid>.mp4, clip-relative times)."),
     pass_: str = typer.Option("all", "--pass", help="all (every stage) | cpu (the stages before the first "
                               "one that needs a GPU; saves their state) | gpu (the rest, from that state)."),
     extend: bool = typer.Option(False, "--extend", help="Add the clips the source lists now that the run lacks "
@@ -105,6 +107,8 @@ def build(
         opts["split"] = split
     if times is not None:
         opts["times"] = times
+    if videos is not None:
+        opts["videos"] = videos
     spec = BuildSpec(source=source, root=str(root.resolve()), source_options=opts, limit=limit)
     try:
         layout, chash, created = open_run(out, cfg, spec)
@@ -260,6 +264,7 @@ def classify(
     limit: Optional[int] = typer.Option(None, "--limit"),
     split: Optional[str] = typer.Option(None, "--split"),
     times: Optional[str] = typer.Option(None, "--times"),
+    videos: Optional[str] = typer.Option(None, "--videos", help="ego4d: full_scale | clips."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Run the interaction classification alone over a source: writes OUT/classify.parquet and the
@@ -268,7 +273,7 @@ def classify(
     from .stages.classify import classify_refs
 
     cfg = config_or_fail(config, set_)
-    refs = source_clips_or_fail(source, root, split, times, limit)
+    refs = source_clips_or_fail(source, root, split, times, limit, videos=videos)
     out.mkdir(parents=True, exist_ok=True)
     df = classify_refs(refs, cfg, out)
     ok = df["error_type"].isna()

@@ -60,12 +60,12 @@ def config_or_fail(config: Optional[Path], sets: list[str]) -> Any:
 
 
 def source_clips_or_fail(source: str, root: Path, split: Optional[str] = None, times: Optional[str] = None,
-                         limit: Optional[int] = None) -> list:
-    """The ClipRefs of a source (its build options `split` / `times`), validated before any work,
+                         limit: Optional[int] = None, videos: Optional[str] = None) -> list:
+    """The ClipRefs of a source (its build options `split` / `times` / `videos`), validated before any work,
     the first `limit` of them; exit 2 with the source's one-line reason when it is unreadable."""
     from ..sources.base import SourceError, build_source
 
-    opts = {k: v for k, v in (("split", split), ("times", times)) if v is not None}
+    opts = {k: v for k, v in (("split", split), ("times", times), ("videos", videos)) if v is not None}
     try:
         src = build_source(source, root.expanduser().resolve(), opts)
         src.validate()

@@ -88,6 +88,7 @@ def register(app: typer.Typer) -> None:
         source_split: Optional[str] = typer.Option(None, "--source-split", help="--source epic: train | validation "
                                                    "| all (build's --split)."),
         times: Optional[str] = typer.Option(None, "--times", help="--source ego4d: start-end | critical."),
+        videos: Optional[str] = typer.Option(None, "--videos", help="--source ego4d: full_scale | clips."),
         limit: Optional[int] = typer.Option(None, "--limit", help="--source: only the first N clips."),
         frame_size: Optional[str] = typer.Option(None, "--frame-size", help="--source: WxH of the written F_obs "
                                                  "(default: the size of the checkpoint's training tuples)."),
@@ -126,7 +127,7 @@ def register(app: typer.Typer) -> None:
                                   images=images, n_curve_points=curve_points, decode_mode=decode, weights=weights)
             else:
                 res = _predict_source(ckpt, source, root, target, source_split, times, limit, frame_size, classify,
-                                      config, set_, batch_size=batch_size, device=device, images=images,
+                                      config, set_, videos=videos, batch_size=batch_size, device=device, images=images,
                                       n_curve_points=curve_points, decode_mode=decode, weights=weights)
         except (ModelUnavailableError, FileNotFoundError, KeyError, ValueError) as e:
             _fail(str(e).strip("'\""))
@@ -137,7 +138,8 @@ def register(app: typer.Typer) -> None:
 
 def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path, source_split: Optional[str],
                     times: Optional[str], limit: Optional[int], frame_size: Optional[str], classify: bool,
-                    config: Optional[Path], sets: list[str], **kw: object) -> object:
+                    config: Optional[Path], sets: list[str], videos: Optional[str] = None,
+                    **kw: object) -> object:
     from ..train.predict import predict_source
 
     if root is None:
@@ -152,6 +154,6 @@ def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path,
         except ValueError:
             _fail(f"--frame-size must be WxH (e.g. 456x256), not {frame_size!r}")
     cfg = config_or_fail(config, sets)
-    refs = source_clips_or_fail(source, root, source_split, times, limit)
+    refs = source_clips_or_fail(source, root, source_split, times, limit, videos=videos)
     return predict_source(ckpt, refs, target, frame_size=size, classify=cfg.classify if classify else None,
                           **kw)  # type: ignore[arg-type]

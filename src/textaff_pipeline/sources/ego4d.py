@@ -4,25 +4,48 @@ Root layout (the Ego4D CLI's, or flat):
 
     <root>/v2/annotations/fho_main.json   narrated actions (also annotations/ or root; v1: fho.json)
     <root>/v2/annotations/narration.json  narrations, for the context (optional: no context without it)
-    <root>/v2/full_scale/<video_uid>.mp4  videos (also full_scale/<uid>.mp4, videos/<uid>.mp4)
-    <root>/detections/<video_uid>.jsonl   optional JSONL detections (video frame indices, 0-based)
+    <root>/v2/full_scale/<video_uid>.mp4  full-scale videos (also full_scale/, videos/)   videos="full_scale"
+    <root>/v2/clips/<clip_uid>.mp4        canonical clips (the CLI's `clips` dataset; also clips/)
+                                                                                         videos="clips"
+    <root>/detections/<video_uid>.jsonl   optional JSONL detections (full-scale frames, 0-based); with
+                                          videos="clips" also detections/<clip_uid>.jsonl (clip frames)
 
 fho_main.json v2 has a top-level `videos` list; the v1 `fho.json` had `video_data`, a dict keyed
 by video uid; both are read. Each video's `annotated_intervals[].narrated_actions[]` are the
 actions. Skipped, and counted in `skipped`: `is_rejected`, `is_invalid_annotation`,
 `is_valid_action == False`, and (times="critical") actions whose critical frames are null.
 
+Videos: "full_scale" reads `<video_uid>.mp4` with the actions' full-video times and frames;
+"clips" reads the canonical clip of the action's interval, `<clip_uid>.mp4`, with the
+clip-relative fields (`clip_start_sec`, `clip_end_sec`, `clip_critical_frames`). A clip's offset
+in its video (for the annotators' boxes and a full-video detections file) is the interval's
+`clip_parent_start_frame` (else critical_frames - clip_critical_frames, else
+`clip_parent_start_sec` x fps). Either way the clips keep `video_id` = video_uid and are ordered
+by their full-video time, so both layouts give the same clips in the same shards. A missing
+video file is not refused here: the clip becomes an error row naming the file.
+
 Times: "start-end": t_obs = start_sec, t_inter = end_sec. "critical": t_obs = pre_frame / fps,
-t_inter = pnr_frame / fps (contact_frame where pnr_frame is absent), frame numbers of the full
-video, fps from video_metadata. A critical frame entry may be a number or {"frame": N, ...}.
+t_inter = pnr_frame / fps (contact_frame where pnr_frame is absent), fps from video_metadata.
+A critical frame entry may be a number or {"frame": N, ...}.
 
 Context: narration.json narrations are point-in-time and may be out of order. For an action
 we find the pass (narration_pass_1 / narration_pass_2, either may be absent) its narration comes
 from (by narration_annotation_uid, else by text and timestamp), sort that pass by timestamp and
 take the two narrations just before the action's narration.
 
-Narration text is kept as annotated ("#C C opens a door"); `clean_ego4d_text` strips the
-"#C", "#O" and "#unsure" tokens for display.
+Text: `narration` is kept as annotated ("#C C lifts the cup"); `text` (ClipRef.text, the tuple's
+`text` column, what classify and the trainers read) is `clean_ego4d_text` of it, "lifts the
+cup": the wearer's "#C C" subject is dropped (the verb keeps its inflection), "#unsure" becomes
+"something", other "#C" / "#O" marks are dropped and the person letter they introduce kept
+("#O man X opens the door" -> "man X opens the door"). The context is cleaned the same way.
+
+Verb and noun: `structured_verb`, else `freeform_verb`, else the clean text's main verb (lemma,
+backends/offline_classifier.parse_narration); the object of change's `structured_noun`, else its
+`freeform_noun`, else the head noun of the clean text's direct object.
+
+Annotators' boxes: the action's `frames[]` (frame_type, frame_number, boxes[] with object_type and
+bbox {x, y, width, height} in pixels of the video: video_metadata width x height) go to
+`ClipRef.annotated_boxes` (vision/annotated_boxes.py), frame numbers made clip-relative for clips.
 """
 
 from __future__ import annotations
@@ -37,14 +60,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..types import ClipRef
+from ..types import Box, ClipRef
+from ..vision.annotated_boxes import AnnotatedBox, AnnotatedFrame, encode_frames
 from .base import (
     CONTEXT_LEN,
     SourceError,
     check_clip_id,
     check_times,
     check_unique,
-    clip_sort_key,
     first_existing,
     register_source,
 )
@@ -55,12 +78,33 @@ TIMES = ("start-end", "critical")
 PASSES = ("narration_pass_1", "narration_pass_2")
 TS_TOL = 1e-3  # seconds: a narration "is" the action's narration within this
 
-_TOKENS = re.compile(r"(?<!\S)#(?:c|o|unsure)(?!\S)", re.IGNORECASE)
+VIDEOS = ("full_scale", "clips")
+_WEARER = re.compile(r"^\s*#c\s+c(?!\S)", re.IGNORECASE)  # the leading "#C C" subject
+_UNSURE = re.compile(r"(?<!\S)#unsure(?!\S)", re.IGNORECASE)
+_MARKS = re.compile(r"(?<!\S)#(?:c|o)(?!\S)", re.IGNORECASE)
 
 
 def clean_ego4d_text(text: str) -> str:
-    """'#C C opens a door #unsure' -> 'C opens a door'."""
-    return " ".join(_TOKENS.sub(" ", text).split())
+    """The narration for learning: '#C C lifts the cup' -> 'lifts the cup' (module docstring).
+    Only whole tokens are marks ('#Cook' stays); a narration that is all marks stays as it is."""
+    t = _WEARER.sub(" ", text, count=1)
+    t = _UNSURE.sub(" something ", t)
+    t = " ".join(_MARKS.sub(" ", t).split())
+    return t or " ".join(text.split())
+
+
+_DETERMINERS = frozenset({"a", "an", "the", "some", "his", "her", "their", "its", "this", "that", "these",
+                          "those", "something", "another", "one", "two"})
+
+
+def verb_noun_of_text(text: str) -> tuple[str | None, str | None]:
+    """The main verb (lemma) and the head noun of the direct object of a clean narration, as the
+    offline classifier reads it; (None, None) where it finds none."""
+    from ..backends.offline_classifier import parse_narration
+
+    p = parse_narration(text)
+    obj = [w for w in p.obj if w not in _DETERMINERS]
+    return p.verb, (obj[-1] if obj else None)
 
 
 @dataclass(frozen=True)
@@ -89,19 +133,65 @@ def _critical_frame(value: Any) -> float | None:
 
 
 def _noun(action: dict[str, Any]) -> str | None:
+    """The object of change's structured noun on any frame, else its free-form noun."""
+    for key in ("structured_noun", "freeform_noun"):
+        for fr in action.get("frames") or ():
+            for box in (fr or {}).get("boxes") or ():
+                if (box or {}).get("object_type") == "object_of_change" and box.get(key):
+                    return str(box[key])
+    return None
+
+
+def _frame_number(value: Any) -> int | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return None
+    return int(round(value))
+
+
+def _annotated_frames(action: dict[str, Any], offset: int, size: tuple[int, int] | None) -> list[AnnotatedFrame]:
+    """The action's annotated frames (boxes with a usable bbox), frame numbers minus `offset`."""
+    out = []
     for fr in action.get("frames") or ():
-        for box in (fr or {}).get("boxes") or ():
-            if (box or {}).get("object_type") == "object_of_change":
-                noun = box.get("structured_noun") or box.get("freeform_noun")
-                if noun:
-                    return str(noun)
+        if not isinstance(fr, dict):
+            continue
+        n = _frame_number(fr.get("frame_number"))
+        if n is None:
+            continue
+        boxes = []
+        for b in fr.get("boxes") or ():
+            bb = (b or {}).get("bbox") or {}
+            vals = [bb.get(k) for k in ("x", "y", "width", "height")]
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals) or vals[2] <= 0 or vals[3] <= 0:
+                continue
+            x, y, w, h = (float(v) for v in vals)
+            boxes.append(AnnotatedBox(str(b.get("object_type") or "object"), Box(x, y, x + w, y + h)))
+        if boxes and n - offset >= 0:
+            out.append(AnnotatedFrame(n - offset, str(fr.get("frame_type") or ""), size, tuple(boxes)))
+    return sorted(out, key=lambda f: f.frame)
+
+
+def _clip_offset(interval: dict[str, Any], action: dict[str, Any], fps: float | None) -> int | None:
+    """Frames from the full video's start to its canonical clip's (module docstring)."""
+    n = _frame_number(interval.get("clip_parent_start_frame"))
+    if n is not None:
+        return n
+    crit, ccrit = action.get("critical_frames"), action.get("clip_critical_frames")
+    if isinstance(crit, dict) and isinstance(ccrit, dict):
+        for k in crit:
+            a, b = _critical_frame(crit.get(k)), _critical_frame(ccrit.get(k))
+            if a is not None and b is not None:
+                return int(round(a - b))
+    t = interval.get("clip_parent_start_sec")
+    if isinstance(t, (int, float)) and fps:
+        return int(round(float(t) * fps))
     return None
 
 
 @register_source("ego4d")
 class Ego4DSource:
     """Options: annotations / narrations: explicit paths of fho_main.json / narration.json
-    (relative to root or absolute); times: "start-end" | "critical"."""
+    (relative to root or absolute); times: "start-end" | "critical"; videos: "full_scale" |
+    "clips" (module docstring)."""
 
     name = "ego4d"
 
@@ -111,11 +201,13 @@ class Ego4DSource:
         annotations: str | Path | None = None,
         narrations: str | Path | None = None,
         times: str = "start-end",
+        videos: str = "full_scale",
     ) -> None:
         self.root = Path(root)
         self.annotations = annotations
         self.narrations = narrations
         self.times = times
+        self.videos = videos
         self.skipped: Counter[str] = Counter()  # reason -> actions skipped
         self.context_unmatched = 0  # actions whose narration was not found in narration.json
         self._refs: list[ClipRef] | None = None
@@ -201,8 +293,12 @@ class Ego4DSource:
         raise SourceError(f"{path}: top level needs key 'videos' (v2 list) or 'video_data' (v1 dict)")
 
     def _video_path(self, uid: str) -> str:
-        cands = [self.root / "v2" / "full_scale" / f"{uid}.mp4", self.root / "full_scale" / f"{uid}.mp4",
-                 self.root / "videos" / f"{uid}.mp4"]
+        """The file of a full-scale video (videos="full_scale") or of a canonical clip ("clips")."""
+        if self.videos == "clips":
+            cands = [self.root / "v2" / "clips" / f"{uid}.mp4", self.root / "clips" / f"{uid}.mp4"]
+        else:
+            cands = [self.root / "v2" / "full_scale" / f"{uid}.mp4", self.root / "full_scale" / f"{uid}.mp4",
+                     self.root / "videos" / f"{uid}.mp4"]
         found = first_existing(p for p in cands if p.is_file())
         return str(found or cands[0])
 
@@ -211,15 +307,17 @@ class Ego4DSource:
             return
         if self.times not in TIMES:
             raise SourceError(f"ego4d: option times={self.times!r}; expected one of {list(TIMES)}")
+        if self.videos not in VIDEOS:
+            raise SourceError(f"ego4d: option videos={self.videos!r}; expected one of {list(VIDEOS)}")
         fho = self._resolve(self.annotations, ("fho_main.json", "fho.json"), "annotations")
         if fho is None:
             raise SourceError(f"{self.root / 'v2' / 'annotations' / 'fho_main.json'}: not found (nor under annotations/ or root)")
         narr = self._read_narrations(self._resolve(self.narrations, ("narration.json",), "narrations"))
         data = _load_json(fho)
-        refs: list[ClipRef] = []
+        refs: list[tuple[float, ClipRef]] = []  # (full-video t_obs, ref)
         self.skipped.clear()
         self.context_unmatched = 0
-        n_missing_video = 0
+        missing_videos: set[str] = set()
         for vi, video in enumerate(self._videos(data, fho)):
             if not isinstance(video, dict) or not isinstance(video.get("video_uid"), str):
                 raise SourceError(f"{fho.name}: videos[{vi}]: key 'video_uid' (string) is required")
@@ -228,34 +326,55 @@ class Ego4DSource:
             meta = video.get("video_metadata") or {}
             fps = meta.get("fps")
             fps = float(fps) if isinstance(fps, (int, float)) and fps > 0 else None
-            video_path = self._video_path(uid)
-            n_missing_video += not Path(video_path).exists()
+            size = (meta.get("width"), meta.get("height"))
+            size = (int(size[0]), int(size[1])) if all(isinstance(v, int) and v > 0 for v in size) else None
             det_file = self.root / "detections" / f"{uid}.jsonl"
             det = str(det_file) if det_file.is_file() else None
             intervals = video.get("annotated_intervals")
             if not isinstance(intervals, list):
                 raise SourceError(f"{fho.name}: video {uid}: key 'annotated_intervals' must be a list")
             for ii, interval in enumerate(intervals):
-                actions = (interval or {}).get("narrated_actions")
+                interval = interval or {}
+                actions = interval.get("narrated_actions")
                 if not isinstance(actions, list):
                     raise SourceError(f"{fho.name}: video {uid} interval {ii}: key 'narrated_actions' must be a list")
+                if self.videos == "clips":
+                    cuid = interval.get("clip_uid")
+                    if not isinstance(cuid, str) or not cuid:
+                        raise SourceError(f"{fho.name}: video {uid} interval {ii}: key 'clip_uid' (string) is "
+                                          "required with videos='clips'")
+                    check_clip_id(cuid, f"{fho.name}: video {uid} interval {ii} key 'clip_uid'")
+                    video_path = self._video_path(cuid)
+                    clip_det = self.root / "detections" / f"{cuid}.jsonl"
+                    where = (str(clip_det), None) if clip_det.is_file() else (det, "video")
+                else:
+                    video_path, where = self._video_path(uid), (det, None)
+                if not Path(video_path).exists():
+                    missing_videos.add(video_path)
                 for ai, action in enumerate(actions):
-                    ref = self._action_ref(fho.name, uid, ii, ai, action, fps, video_path, narr.get(uid, {}), det)
-                    if ref is not None:
-                        refs.append(ref)
-        check_unique(((r.clip_id, f"{fho.name}: video {r.video_id}") for r in refs), "action uid")
+                    got = self._action_ref(fho.name, uid, ii, ai, action, fps, video_path, narr.get(uid, {}),
+                                           where, interval, size)
+                    if got is not None:
+                        refs.append(got)
+        check_unique(((r.clip_id, f"{fho.name}: video {r.video_id}") for _, r in refs), "action uid")
         if self.skipped:
             log.info("ego4d: skipped actions: %s", dict(self.skipped))
         if self.context_unmatched:
             log.warning("ego4d: %d actions' narrations not found in narration.json (no context)", self.context_unmatched)
-        if n_missing_video:
-            log.warning("ego4d: %d videos not found on disk (their clips will fail at frame access)", n_missing_video)
-        self._refs = sorted(refs, key=clip_sort_key)
+        if missing_videos:
+            log.warning("ego4d: %d %s files not found on disk, e.g. %s (their actions become error rows)",
+                        len(missing_videos), "canonical clip" if self.videos == "clips" else "video",
+                        sorted(missing_videos)[0])
+        # full-video time order: the same order (and shards) from clips as from full-scale videos
+        self._refs = [r for _, r in sorted(refs, key=lambda tr: (tr[1].video_id, tr[0], tr[1].clip_id))]
 
     def _action_ref(
         self, fname: str, uid: str, ii: int, ai: int, action: Any, fps: float | None, video_path: str,
-        passes: dict[str, list[_Narration]], det: str | None,
-    ) -> ClipRef | None:
+        passes: dict[str, list[_Narration]], det: tuple[str | None, str | None], interval: dict[str, Any],
+        size: tuple[int, int] | None,
+    ) -> tuple[float, ClipRef] | None:
+        """(full-video t_obs, the action's ClipRef), or None for a skipped action. det: (detections
+        file, None for the clip's own numbering | "video" for a full-video file read from a clip)."""
         if not isinstance(action, dict):
             raise SourceError(f"{fname}: video {uid} interval {ii} action {ai}: must be an object")
         if action.get("is_rejected") is True:
@@ -273,49 +392,92 @@ class Ego4DSource:
         text = action.get("narration_text")
         if not isinstance(text, str) or not text.strip():
             raise SourceError(f"{where}: key 'narration_text' (non-empty string) is required")
-        if self.times == "start-end":
-            t0, t1 = action.get("start_sec"), action.get("end_sec")
-            if not isinstance(t0, (int, float)) or not isinstance(t1, (int, float)):
-                raise SourceError(f"{where}: keys 'start_sec' and 'end_sec' (numbers) are required")
-            t_obs, t_inter = float(t0), float(t1)
-            check_times(t_obs, t_inter, f"{where} (start_sec, end_sec)")
-        else:
-            crit = action.get("critical_frames")
-            if not isinstance(crit, dict):
-                self.skipped["no_critical_frames"] += 1
+        clips = self.videos == "clips"
+        times = self._times(action, fps, where, fname, uid, clip=False)
+        if times is None:
+            return None
+        t_full = times[0]
+        offset = 0
+        if clips:
+            times = self._times(action, fps, where, fname, uid, clip=True)
+            if times is None:
                 return None
-            pre = _critical_frame(crit.get("pre_frame"))
-            inter = _critical_frame(crit.get("pnr_frame"))
-            if inter is None:
-                inter = _critical_frame(crit.get("contact_frame"))
-            if pre is None or inter is None:
-                self.skipped["no_critical_frames"] += 1
-                return None
-            if fps is None:
-                raise SourceError(f"{fname}: video {uid}: key 'video_metadata.fps' is required with times='critical'")
-            t_obs, t_inter = pre / fps, inter / fps
-            check_times(t_obs, t_inter, f"{where} (critical_frames pre_frame, pnr_frame/contact_frame)")
+            got = _clip_offset(interval, action, fps)
+            if got is None:
+                raise SourceError(f"{where}: the canonical clip's offset is unknown (interval key "
+                                  "'clip_parent_start_frame', or critical_frames with clip_critical_frames)")
+            offset = got
+        t_obs, t_inter = times
         context = self._context(passes, action)
         if context is None:
             self.context_unmatched += 1
             context = ()
-        verb = action.get("structured_verb") or action.get("freeform_verb")
-        return ClipRef(
+        narration = text.strip()
+        clean = clean_ego4d_text(narration)
+        verb, noun = action.get("structured_verb") or action.get("freeform_verb"), _noun(action)
+        if not verb or not noun:
+            t_verb, t_noun = verb_noun_of_text(clean)
+            verb, noun = verb or t_verb, noun or t_noun
+        det_path, numbering = det
+        if numbering == "video" and fps is None:
+            det_path = None  # a full-video detections file cannot be mapped onto the clip without fps
+        boxes = _annotated_frames(action, offset, size)
+        return t_full, ClipRef(
             clip_id=clip_id,
             source=self.name,
             video_id=uid,
             video_path=video_path,
-            narration=text.strip(),
+            narration=narration,
             context=context,
             t_obs=t_obs,
             t_inter=t_inter,
             fps=fps,
             verb=str(verb) if verb else None,
-            noun=_noun(action),
-            detections_path=det,
-            detections_format="jsonl" if det else None,
+            noun=str(noun) if noun else None,
+            detections_path=det_path,
+            detections_format="jsonl" if det_path else None,
+            detections_fps=fps if det_path and numbering == "video" else None,
+            detections_frame_base=offset if det_path and numbering == "video" else 0,
             frame_base=0,
+            text=clean,
+            text_context=tuple(clean_ego4d_text(c) for c in context),
+            annotated_boxes=encode_frames(boxes),
         )
+
+    def _times(self, action: dict[str, Any], fps: float | None, where: str, fname: str, uid: str,
+               clip: bool) -> tuple[float, float] | None:
+        """(t_obs, t_inter) of the action in the full video (clip=False) or in its canonical clip
+        (clip=True, the clip_* fields); None (counted in `skipped`) without critical frames."""
+        pre_key = "clip_" if clip else ""
+        if self.times == "start-end":
+            k0, k1 = f"{pre_key}start_sec", f"{pre_key}end_sec"
+            t0, t1 = action.get(k0), action.get(k1)
+            if not isinstance(t0, (int, float)) or not isinstance(t1, (int, float)):
+                raise SourceError(f"{where}: keys '{k0}' and '{k1}' (numbers) are required")
+            t_obs, t_inter = float(t0), float(t1)
+            check_times(t_obs, t_inter, f"{where} ({k0}, {k1})")
+            return t_obs, t_inter
+        key = f"{pre_key}critical_frames"
+        crit = action.get(key)
+        if not isinstance(crit, dict):
+            if not clip:
+                self.skipped["no_critical_frames"] += 1
+                return None
+            raise SourceError(f"{where}: key '{key}' is required with videos='clips' and times='critical'")
+        pre = _critical_frame(crit.get("pre_frame"))
+        inter = _critical_frame(crit.get("pnr_frame"))
+        if inter is None:
+            inter = _critical_frame(crit.get("contact_frame"))
+        if pre is None or inter is None:
+            if not clip:
+                self.skipped["no_critical_frames"] += 1
+                return None
+            raise SourceError(f"{where}: key '{key}' needs pre_frame and pnr_frame (or contact_frame)")
+        if fps is None:
+            raise SourceError(f"{fname}: video {uid}: key 'video_metadata.fps' is required with times='critical'")
+        t_obs, t_inter = pre / fps, inter / fps
+        check_times(t_obs, t_inter, f"{where} ({key} pre_frame, pnr_frame/contact_frame)")
+        return t_obs, t_inter
 
     def clips(self) -> list[ClipRef]:
         self.validate()
