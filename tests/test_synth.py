@@ -476,6 +476,9 @@ def test_ego4d_layout(layouts):
         assert re.fullmatch(r"[0-9a-f]{8}-[0-9a-f]{4}-4[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}", uid)
         meta = v["video_metadata"]
         assert _decoded_count(root / "v2" / "full_scale" / f"{uid}.mp4") == meta["num_frames"]
+        (interval,) = v["annotated_intervals"]
+        lead = interval["clip_parent_start_frame"]
+        assert _decoded_count(root / "v2" / "clips" / f"{interval['clip_uid']}.mp4") == meta["num_frames"] - lead
         _check_detections(root / "detections" / f"{uid}.jsonl", meta["num_frames"], 0)
         p1 = sorted(narr[uid]["narration_pass_1"]["narrations"], key=lambda n: n["timestamp_sec"])
         assert "narration_pass_2" in narr[uid]
@@ -488,10 +491,28 @@ def test_ego4d_layout(layouts):
                 valid.append(a["uid"])
                 g = by_id[a["uid"]]
                 cf = a["critical_frames"]
-                assert cf["pre_frame"] == g["frame_obs"] == a["start_frame"]
-                assert cf["pnr_frame"] == g["frame_inter"] == a["end_frame"]
-                assert round(a["start_sec"] * fps) == g["frame_obs"]
-                assert round(a["end_sec"] * fps) == g["frame_inter"]
+                # distinct critical frames, inside the action's start..end except post_frame
+                assert cf["pre_frame"] == g["frame_obs"] and cf["pnr_frame"] == g["frame_inter"]
+                order = [cf[k] for k in ("pre_45", "pre_30", "pre_15") if k in cf] + [
+                    cf["pre_frame"], cf["contact_frame"], cf["pnr_frame"], cf["post_frame"]]
+                assert order == sorted(set(order))
+                assert a["start_frame"] < cf["pre_frame"] and cf["pnr_frame"] <= a["end_frame"]
+                assert round(a["start_sec"] * fps) == a["start_frame"] and round(a["end_sec"] * fps) == a["end_frame"]
+                # clip-relative fields: the canonical clip starts clip_parent_start_frame into the video
+                lead = interval["clip_parent_start_frame"]
+                assert lead > 0 and a["clip_start_frame"] == a["start_frame"] - lead
+                assert a["clip_critical_frames"] == {k: f - lead for k, f in cf.items()}
+                # structured and free-form verb / noun; the annotators' boxes on every critical frame
+                assert a["structured_verb"] and a["freeform_verb"]
+                assert {f["frame_type"]: f["frame_number"] for f in a["frames"]} == cf
+                for f in a["frames"]:
+                    kinds = [b["object_type"] for b in f["boxes"]]
+                    assert kinds.count("object_of_change") == 1
+                    if f["frame_type"] in ("contact_frame", "pnr_frame"):  # the hand is in view there
+                        assert "right_hand" in kinds
+                    ooc = next(b for b in f["boxes"] if b["object_type"] == "object_of_change")
+                    assert ooc["structured_noun"] and ooc["freeform_noun"]
+                    assert ooc["bbox"]["width"] > 0 and ooc["bbox"]["height"] > 0
                 assert a["narration_text"].startswith("#C C ")
                 i = [n["timestamp_sec"] for n in p1].index(a["narration_timestamp_sec"])
                 assert p1[i]["narration_text"] == a["narration_text"]
@@ -499,6 +520,25 @@ def test_ego4d_layout(layouts):
     assert sorted(valid) == sorted(by_id)
     assert sum(a["is_rejected"] for a in skipped) == 1
     assert sum(a["is_invalid_annotation"] for a in skipped) == 1
+
+
+def test_ego4d_canonical_clip_is_an_exact_cut_of_the_full_video(layouts):
+    """Frame k of a canonical clip decodes to the same pixels as frame k + clip_parent_start_frame
+    of its full-scale video (the same closed GOPs)."""
+    root = layouts["ego4d"]
+    v = json.loads((root / "fho_main.json").read_text())["videos"][0]
+    (interval,) = v["annotated_intervals"]
+    lead = interval["clip_parent_start_frame"]
+
+    def frames(path: Path) -> list:
+        with av.open(str(path)) as c:
+            return [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+
+    full = frames(root / "v2" / "full_scale" / f"{v['video_uid']}.mp4")
+    clip = frames(root / "v2" / "clips" / f"{interval['clip_uid']}.mp4")
+    assert len(full) == len(clip) + lead
+    assert all((a == b).all() for a, b in zip(full[lead:], clip))
+    assert not (full[lead + 5] == full[lead + 40]).all()  # not a still picture
 
 
 def test_same_seed_same_annotations(tmp_path):

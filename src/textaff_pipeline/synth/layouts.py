@@ -11,9 +11,16 @@ window straddles a cut); the shots of a video share their scene photo. Layouts:
           t_obs = start_timestamp, t_inter = stop_timestamp.
 - ego4d:  fho_main.json (v2 schema, labelled synthetic; plus one rejected and one invalid
           action that readers must skip), narration.json (both passes, with filler narrations
-          before each action), v2/full_scale/<video_uid>.mp4, detections/<video_uid>.jsonl
-          (0-based frames); t_obs = start_sec = pre_frame / fps, t_inter = end_sec =
-          pnr_frame / fps.
+          before each action), both video layouts: v2/full_scale/<video_uid>.mp4 (one GOP, 1 s,
+          of the first frame, then the shots) and the canonical clip v2/clips/<clip_uid>.mp4
+          (the same frames from the shots on, coded in the same closed GOPs, so its frame k
+          decodes to exactly the full video's frame k + 1 s x fps); detections/<video_uid>.jsonl
+          (0-based full-video frames). Each action has distinct critical frames (pre_45 ...
+          pre_frame = F_obs, contact_frame, pnr_frame = F_inter, post_frame), start / end
+          frames around them, structured and free-form verb and noun, and the annotators' boxes
+          (object_of_change, the hand, a held tool; the rendered boxes with up to 3 px of noise)
+          on every critical frame. ground_truth.jsonl's t_obs / t_inter are the critical times
+          (pre_frame / fps, pnr_frame / fps: `--times critical`), its frames the full video's.
 
 Every layout root gets ground_truth.jsonl: one JSON object per clip, sorted by clip_id; all
 frame indices in it are 0-based decoded-frame indices of the video, whatever the layout's own
@@ -341,31 +348,137 @@ def _narration(t: float, fps: float, text: str, ann: str) -> dict[str, Any]:
             "annotation_uid": ann, "_unmapped_timestamp_sec": t}
 
 
-def _ego4d_action(uid: str, f0: int, f1: int, f2: int | None, fps: float, text: str, ann: str, verb: str,
-                  t_narr: float, *, rejected: bool = False, invalid: bool = False) -> dict[str, Any]:
-    crit = None if f2 is None else {"pre_frame": f0, "pnr_frame": f1, "post_frame": f2}
+EGO4D_GOP_S = 1.0  # keyframe interval of the Ego4D layout's videos; the clips start one GOP in
+PRE_KS = (45, 30, 15)  # pre_45 / pre_30 / pre_15: that many frames at 30 fps before pre_frame
+
+
+def _ego4d_critical(gt: dict[str, Any], fps: float) -> dict[str, int]:
+    """Distinct critical frames of a rendered clip (full-video numbers): pre_frame = F_obs,
+    pnr_frame = F_inter (the rendered contact), contact_frame just before it, post_frame half a
+    second after, pre_45 / pre_30 / pre_15 where they fall inside the shot."""
+    f0, f1, fe, first = gt["frame_obs"], gt["frame_inter"], gt["frame_end"], gt["shot_first_frame"]
+    crit: dict[str, int] = {}
+    for k in PRE_KS:
+        f = f0 - int(round(k * fps / 30.0))
+        if f >= first:
+            crit[f"pre_{k}"] = f
+    crit["pre_frame"] = f0
+    crit["contact_frame"] = max(f0 + 1, f1 - max(1, int(round(fps / 15.0))))
+    crit["pnr_frame"] = f1
+    crit["post_frame"] = min(fe, f1 + max(1, int(round(0.5 * fps))))
+    return crit
+
+
+def _ego4d_span(gt: dict[str, Any], fps: float) -> tuple[int, int]:
+    """The action's start / end frames around its critical frames: start a whole number of
+    5 fps steps before pre_frame (up to two, inside the shot), end a tenth of a second after the
+    PNR where the shot leaves room for the tracking window after it."""
+    f0, f1, fe = gt["frame_obs"], gt["frame_inter"], gt["frame_end"]
+    first, n = gt["shot_first_frame"], gt["shot_n_frames"]
+    step = max(1, int(round(fps / 5.0)))
+    start = f0 - step * min(2, (f0 - first) // step)
+    end = f1 + max(0, min(int(round(0.1 * fps)), first + n - 1 - fe))
+    return start, end
+
+
+def _jitter_box(box: list[int], rng: np.random.Generator, w: int, h: int, px: int = 3) -> dict[str, float]:
+    """An annotator's box of a rendered box [x1, y1, x2, y2): each side off by up to `px` pixels,
+    as Ego4D's bbox {x, y, width, height}."""
+    d = rng.integers(-px, px + 1, size=4)
+    x1, y1 = float(np.clip(box[0] + d[0], 0, w - 2)), float(np.clip(box[1] + d[1], 0, h - 2))
+    x2, y2 = float(np.clip(box[2] + d[2], x1 + 1, w)), float(np.clip(box[3] + d[3], y1 + 1, h))
+    return {"x": x1, "y": y1, "width": x2 - x1, "height": y2 - y1}
+
+
+def _structured_noun(noun: str) -> str:
+    """EPIC's "board:chopping" as a taxonomy-like "chopping_board"."""
+    return "_".join(reversed(noun.split(":")))
+
+
+def _ego4d_frames(crit: dict[str, int], dets: dict[int, dict[str, Any]], noun: str, rng: np.random.Generator,
+                  w: int, h: int) -> list[dict[str, Any]]:
+    """The annotators' boxes on the critical frames: the object of change, the hand (right), and
+    a held tool, each from the rendered boxes of that frame with a few pixels of annotator noise."""
+    out = []
+    for ftype, f in crit.items():
+        d = dets[f]
+        boxes = []
+        objs = d["objects"]
+        if objs:
+            boxes.append({"object_type": "object_of_change", "structured_noun": _structured_noun(noun),
+                          "freeform_noun": " ".join(reversed(noun.split(":"))), "instance_number": 1,
+                          "bbox": _jitter_box(objs[0]["box"], rng, w, h)})
+        for obj in objs[1:]:
+            boxes.append({"object_type": "tool", "structured_noun": None, "freeform_noun": None,
+                          "instance_number": 1, "bbox": _jitter_box(obj["box"], rng, w, h)})
+        for hand in d["hands"]:
+            boxes.append({"object_type": f"{hand['side']}_hand", "structured_noun": None, "freeform_noun": None,
+                          "instance_number": None, "bbox": _jitter_box(hand["box"], rng, w, h)})
+        out.append({"frame_type": ftype, "frame_number": f, "boxes": boxes})
+    return out
+
+
+def _ego4d_action(uid: str, f0: int, f1: int, crit: dict[str, int] | None, fps: float, lead: int, text: str,
+                  ann: str, verb: str, freeform_verb: str, t_narr: float, frames: list[dict[str, Any]] | None,
+                  *, rejected: bool = False, invalid: bool = False) -> dict[str, Any]:
+    """One narrated action; f0 / f1 / crit are full-video frames, the clip_* fields are those minus
+    `lead` (the canonical clip's first frame in the video)."""
     return {
         "warnings": [], "uid": uid, "start_sec": f0 / fps, "end_sec": f1 / fps,
         "start_frame": f0, "end_frame": f1,
         "is_valid_action": not invalid, "is_partial": False,
-        "clip_start_sec": f0 / fps, "clip_end_sec": f1 / fps, "clip_start_frame": f0, "clip_end_frame": f1,
-        "narration_timestamp_sec": t_narr, "clip_narration_timestamp_sec": t_narr,
+        "clip_start_sec": (f0 - lead) / fps, "clip_end_sec": (f1 - lead) / fps, "clip_start_frame": f0 - lead,
+        "clip_end_frame": f1 - lead,
+        "narration_timestamp_sec": t_narr, "clip_narration_timestamp_sec": t_narr - lead / fps,
         "narration_text": text, "narration_annotation_uid": ann,
-        "structured_verb": verb, "freeform_verb": verb, "state_transition": None,
-        "critical_frames": crit, "clip_critical_frames": None if crit is None else dict(crit), "frames": None,
+        "structured_verb": verb, "freeform_verb": freeform_verb, "state_transition": None,
+        "critical_frames": None if crit is None else dict(crit),
+        "clip_critical_frames": None if crit is None else {k: v - lead for k, v in crit.items()},
+        "frames": frames,
         "is_rejected": rejected, "is_invalid_annotation": invalid,
         "reject_reason": "the action is not visible" if rejected else None, "stage": None,
     }
 
 
+def _render_ego4d_video(plan: VideoPlan, full: VideoWriter, clip: VideoWriter, lead: int
+                        ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The full-scale video: `lead` copies of the first frame (one GOP), then the shots; the
+    canonical clip: the same frames from the shots on. -> (ground truths, detection lines), all
+    frame numbers those of the full-scale video."""
+    gts, dets = [], []
+    for j, (c, off) in enumerate(zip(plan.clips, plan.frame_offsets, strict=True)):
+        rc = render_clip(c.spec, c.clip_id, plan.video_id, off + lead)
+        if j == 0:
+            for k in range(lead):
+                full.write(rc.frames[0])
+                dets.append(dict(rc.detections[0], frame=k))
+        for f in rc.frames:
+            full.write(f)
+            clip.write(f)
+        dets += rc.detections
+        gts.append(rc.gt)
+    full.close()
+    clip.close()
+    if full.n_frames != plan.n_frames + lead or clip.n_frames != plan.n_frames:
+        raise RuntimeError(f"{plan.video_id}: wrote {full.n_frames} / {clip.n_frames} frames, planned "
+                           f"{plan.n_frames + lead} / {plan.n_frames}")
+    return gts, dets
+
+
 def _write_ego4d(root: Path, groups: list[VideoPlan], opts: LayoutOptions, rng: np.random.Generator
                  ) -> list[dict[str, Any]]:
     fps = opts.fps
+    lead = max(1, int(round(EGO4D_GOP_S * fps)))  # the canonical clip starts one GOP into the video
     videos, narr_json, gts = [], {}, []
     for v, plan in enumerate(groups):
         rel = f"v2/full_scale/{plan.video_id}.mp4"
-        vgts, dets = _render_video(plan, _video_sink(root / rel, opts))
+        clip_uid = _uid(rng)
+        clip_rel = f"v2/clips/{clip_uid}.mp4"
+        sinks = [VideoWriter(root / r, fps, opts.width, opts.height, codec="libx264", crf=opts.crf,
+                             gop_s=EGO4D_GOP_S, exact_gops=True) for r in (rel, clip_rel)]
+        vgts, dets = _render_ego4d_video(plan, sinks[0], sinks[1], lead)
         _write_jsonl(root / "detections" / f"{plan.video_id}.jsonl", dets)
+        by_frame = {d["frame"]: d for d in dets}
         ann1, ann2 = _uid(rng), _uid(rng)
         pass1: list[dict[str, Any]] = []
         pass2: list[dict[str, Any]] = []
@@ -373,34 +486,38 @@ def _write_ego4d(root: Path, groups: list[VideoPlan], opts: LayoutOptions, rng: 
         own_narr: list[dict[str, Any]] = []  # each clip's own narration, in clip order
         for clip, gt, off in zip(plan.clips, vgts, plan.frame_offsets, strict=True):
             a = clip.spec.action
-            f0, f1, f2 = gt["frame_obs"], gt["frame_inter"], gt["frame_end"]
-            t_narr = (f0 + 0.4 * (f1 - f0)) / fps
+            crit = _ego4d_critical(gt, fps)
+            f0, f1 = _ego4d_span(gt, fps)
+            t_narr = (crit["pre_frame"] + 0.4 * (crit["pnr_frame"] - crit["pre_frame"])) / fps
             for m in range(1 + int(rng.integers(0, 2))):  # fillers early in the shot
-                tf = (off + 1 + 3 * m) / fps
+                tf = (off + lead + 1 + 3 * m) / fps
                 pass1.append(_narration(tf, fps, _FILLERS[int(rng.integers(len(_FILLERS)))], ann1))
             filler2 = _FILLERS_PASS2[int(rng.integers(len(_FILLERS_PASS2)))]
-            pass2.append(_narration((off + 2) / fps, fps, filler2, ann2))
+            pass2.append(_narration((off + lead + 2) / fps, fps, filler2, ann2))
             own = _narration(t_narr, fps, a.ego4d_text, ann1)
             pass1.append(own)
             own_narr.append(own)
             paraphrase = f"#C C handles the {a.noun.split(':')[0]}"
             pass2.append(_narration(t_narr + 0.5 / fps, fps, paraphrase, ann2))
-            actions.append(_ego4d_action(clip.clip_id, f0, f1, f2, fps, a.ego4d_text, ann1, a.structured_verb,
-                                         t_narr))
-            gt.update(t_obs=f0 / fps, t_inter=f1 / fps, source="ego4d", video_path=rel,
+            frames = _ego4d_frames(crit, by_frame, a.noun, rng, opts.width, opts.height)
+            actions.append(_ego4d_action(clip.clip_id, f0, f1, crit, fps, lead, a.ego4d_text, ann1,
+                                         a.structured_verb, a.ego4d_text.split()[2], t_narr, frames))
+            gt.update(t_obs=crit["pre_frame"] / fps, t_inter=crit["pnr_frame"] / fps, times="critical",
+                      source="ego4d", video_path=rel, clip_path=clip_rel, clip_first_frame=lead,
                       detections_path=f"detections/{plan.video_id}.jsonl", detections_frame_base=0,
-                      source_ids=dict(clip.ids, clip_uid=None, narration_annotation_uid=ann1))
+                      critical_frames=crit, start_frame=f0, end_frame=f1,
+                      source_ids=dict(clip.ids, clip_uid=clip_uid, narration_annotation_uid=ann1))
         if v == 0 or v == len(groups) - 1:  # one rejected action in the first video, one invalid in the last
             first = plan.clips[0].spec
             g0 = vgts[0]["frame_inter"] + first.track_frames + 1
-            g1 = min(g0 + int(fps // 3), plan.frame_offsets[0] + first.n_frames - 1)
+            g1 = min(g0 + int(fps // 3), lead + plan.frame_offsets[0] + first.n_frames - 1)
             for kind in (["rejected"] if v == 0 else []) + (["invalid"] if v == len(groups) - 1 else []):
                 t_n = (g0 + 0.5 * (g1 - g0)) / fps
                 text = "#C C looks at the fridge" if kind == "rejected" else "#C C touches #unsure"
                 pass1.append(_narration(t_n, fps, text, ann1))
-                post = None if kind == "invalid" else g1 + 1
-                actions.append(_ego4d_action(_uid(rng), g0, g1, post, fps, text, ann1,
-                                             "look" if kind == "rejected" else "touch", t_n,
+                crit = None if kind == "invalid" else {"pre_frame": g0, "pnr_frame": g1, "post_frame": g1 + 1}
+                actions.append(_ego4d_action(_uid(rng), g0, g1, crit, fps, lead, text, ann1,
+                                             "look" if kind == "rejected" else "touch", text.split()[2], t_n, None,
                                              rejected=kind == "rejected", invalid=kind == "invalid"))
         pass1.sort(key=lambda n: n["timestamp_sec"])
         pass2.sort(key=lambda n: n["timestamp_sec"])
@@ -408,23 +525,21 @@ def _write_ego4d(root: Path, groups: list[VideoPlan], opts: LayoutOptions, rng: 
         for own, gt in zip(own_narr, vgts, strict=True):
             i = next(k for k, n in enumerate(pass1) if n is own)
             gt["context"] = _context(texts1, i)
-        clip_uid = _uid(rng)
-        for gt in vgts:
-            gt["source_ids"]["clip_uid"] = clip_uid
             gts.append(gt)
-        duration = plan.n_frames / fps
+        n_full = plan.n_frames + lead
+        duration = n_full / fps
         actions.sort(key=lambda x: (x["start_frame"], x["uid"]))
         videos.append({
             "video_uid": plan.video_id,
             "video_metadata": {"video_start_pts": 0, "video_base_numerator": 1,
                                "video_base_denominator": 15360, "duration_sec": duration,
-                               "num_frames": plan.n_frames, "fps": fps, "width": opts.width,
+                               "num_frames": n_full, "fps": fps, "width": opts.width,
                                "height": opts.height, "rotation": 0},
             "annotated_intervals": [{
-                "clip_id": v, "clip_uid": clip_uid, "start_sec": 0.0, "end_sec": duration, "start_frame": 0,
-                "end_frame": plan.n_frames - 1, "clip_parent_start_sec": 0.0, "clip_parent_end_sec": duration,
-                "clip_parent_start_frame": 0, "clip_parent_end_frame": plan.n_frames - 1, "redacted": False,
-                "narrated_actions": actions}],
+                "clip_id": v, "clip_uid": clip_uid, "start_sec": lead / fps, "end_sec": duration,
+                "start_frame": lead, "end_frame": n_full - 1, "clip_parent_start_sec": lead / fps,
+                "clip_parent_end_sec": duration, "clip_parent_start_frame": lead,
+                "clip_parent_end_frame": n_full - 1, "redacted": False, "narrated_actions": actions}],
         })
         summary = {"start_sec": 0.0, "end_sec": duration, "summary_text": "#Summary C works in a kitchen.",
                    "annotation_uid": ann1}

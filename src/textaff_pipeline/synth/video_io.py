@@ -19,10 +19,15 @@ class VideoWriter:
 
     codec "libx264" uses `crf` (constant quality); "mpeg4" (the "mp4v" family) uses a target
     `bitrate` in bit/s (PyAV does not pass a qscale through). A keyframe at least every `gop_s`
-    seconds, so that readers have to seek."""
+    seconds, so that readers have to seek.
+
+    `exact_gops` (libx264): closed GOPs of exactly round(gop_s * fps) frames, no scene-cut
+    keyframes, a constant quantiser (`crf` used as the QP) and one thread, so each GOP is coded
+    from its own frames alone: a video that starts at a GOP boundary of another one and holds the
+    same frames from there decodes to the same pixels (the Ego4D layout's canonical clips)."""
 
     def __init__(self, path: str | Path, fps: float, width: int, height: int, codec: str = "libx264",
-                 crf: int = 23, bitrate: int = 1_000_000, gop_s: float = 2.0):
+                 crf: int = 23, bitrate: int = 1_000_000, gop_s: float = 2.0, exact_gops: bool = False):
         if codec not in CODECS:
             raise ValueError(f"unknown codec {codec!r}; known: {', '.join(CODECS)}")
         self.path = Path(path)
@@ -34,8 +39,14 @@ class VideoWriter:
         self._stream = self._container.add_stream(codec, rate=rate)
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
-        self._stream.codec_context.gop_size = max(1, int(round(gop_s * fps)))
-        if codec == "libx264":
+        gop = max(1, int(round(gop_s * fps)))
+        self._stream.codec_context.gop_size = gop
+        if codec == "libx264" and exact_gops:
+            self._stream.options = {"qp": str(crf), "preset": "medium", "x264-params":
+                                    f"keyint={gop}:min-keyint={gop}:scenecut=0:open-gop=0:threads=1"}
+        elif exact_gops:
+            raise ValueError("exact_gops needs codec libx264")
+        elif codec == "libx264":
             self._stream.options = {"crf": str(crf), "preset": "medium"}
         else:
             self._stream.bit_rate = int(bitrate)
