@@ -159,3 +159,39 @@ def test_inspect_prints_the_tuple_and_renders_debug_on_demand(sample_run, run_tr
     assert f"failed in {e['stage']} ({e['error_type']}" in out
     proc = textaff("inspect", sample_run, "no-such-clip", check=False, timeout=120)
     assert proc.returncode == 2 and "not in the run's manifest" in proc.stderr
+
+
+@pytest.mark.slow
+def test_report_shows_the_detector_against_the_annotators_boxes(tmp_path, browser):
+    """Ego4D sample with --times critical: the annotators' boxes on F_obs / F_inter; the report's
+    per-clip and overall IoU figures and the matched share are those of the shards."""
+    from selenium.webdriver.common.by import By
+
+    run = tmp_path / "ego4d"
+    textaff("build", ROOT / "data_samples" / "ego4d", "--source", "ego4d", "--out", run, "--times", "critical")
+    textaff("report", run)
+    df = pd.concat([pd.read_parquet(RunLayout(run).shard(p.stem), columns=[
+        "clip_id", "noun", "verb", "annot_frames", "annot_hand_iou", "annot_object_iou", "annot_active_match"])
+        for p in RunLayout(run).done_dir.glob("*.json")])
+    df = df[df["annot_frames"] > 0]
+    assert len(df) >= 3
+    browser.get((run / "report" / "index.html").as_uri())
+    by_id = lambda i: browser.find_element(By.ID, i).text  # noqa: E731
+    assert by_id("annot-clips") == str(len(df))
+    assert float(by_id("annot-hand-iou")) == pytest.approx(df["annot_hand_iou"].mean(), abs=0.006)
+    assert float(by_id("annot-object-iou")) == pytest.approx(df["annot_object_iou"].mean(), abs=0.006)
+    n_match = int(df["annot_active_match"].sum())
+    assert by_id("annot-match").startswith(f"{n_match}/{len(df)}")
+    rows = {r.get_attribute("data-clip"): [td.text for td in r.find_elements(By.TAG_NAME, "td")]
+            for r in browser.find_elements(By.CSS_SELECTOR, "#annot-table tbody tr")}
+    assert sorted(rows) == sorted(df["clip_id"])
+    for r in df.itertuples():
+        cells = rows[r.clip_id]
+        assert cells[2] == str(r.annot_frames)
+        assert float(cells[3]) == pytest.approx(r.annot_hand_iou, abs=0.006)
+        assert float(cells[4]) == pytest.approx(r.annot_object_iou, abs=0.006)
+        assert cells[5] == ("yes" if r.annot_active_match else "no")
+    # Table I counts the structured nouns: objects > 0
+    ours = [td.text for td in browser.find_elements(By.CSS_SELECTOR, "#stats-table tbody tr:first-child td")]
+    assert int(ours[3]) == df["noun"].nunique() > 0
+    assert severe(browser.get_log("browser")) == []

@@ -10,7 +10,11 @@ Sections:
 - distributions of the quality figures of the tuples;
 - a grid of every tuple (heatmap and fitted curve over F_obs) that sorts by any quality
   figure and can show only the doubtful labels (the rows' `doubt:` flags, quality.py);
-- the failed clips with their stage, error type and message, linked to their debug folder.
+- the failed clips with their stage, error type and message, linked to their debug folder;
+- where the source has annotators' boxes (Ego4D FHO critical frames), the detector against them:
+  per clip and overall, the IoU of its hand and active-object boxes with the annotators' on
+  those frames, and the share of clips whose detector's active object is the annotators' object
+  of change (the tuples' annot_* columns, vision/annotated_boxes.py).
 
 Everything is read from the run folder (state.read_tuples, state.latest_outcomes, clips.parquet,
 stats/, config.yaml, debug/), so a report can be made while a build is still running.
@@ -60,7 +64,8 @@ _CURVE_COLUMNS = ["traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi", "tra
 # what the statistics need (read for every tuple; no image bytes, no contact points)
 _LABEL_COLUMNS = ["clip_id", "narration", "verb", "noun", "interaction", "tool", "trajectory", "traj_rmse",
                   "hom_inliers", "hom_reproj_px", "hom_skipped", "gmm_components", "gmm_loglik", "contact_pixels",
-                  "track_points", "track_valid", "flags"]
+                  "track_points", "track_valid", "flags", "annot_frames", "annot_hand_iou", "annot_object_iou",
+                  "annot_active_match"]
 # what a thumbnail needs (read only for the tuples shown)
 _THUMB_COLUMNS = ["clip_id", "image", "heatmap", "contact_points", "trajectory"] + _CURVE_COLUMNS
 
@@ -100,6 +105,8 @@ class TupleEntry:
     doubts: list[str]
     thumb: str | None  # path relative to the report folder
     debug: str | None  # path of the clip's debug folder relative to the report folder
+    # the detector against the annotators' boxes (annot_* columns); frames 0: none on its sampled frames
+    annot: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -244,7 +251,8 @@ def collect(run_dir: str | Path, rules: DoubtRules = DOUBT_RULES, max_cards: int
         data.tuples.append(TupleEntry(row["clip_id"], row.get("narration") or "", verb, row.get("noun"),
                                       row.get("interaction"), row.get("tool"), f,
                                       doubts_of(row, rules), None,
-                                      _debug_link(layout, row["clip_id"])))
+                                      _debug_link(layout, row["clip_id"]),
+                                      {k: row.get(k) for k in _LABEL_COLUMNS if k.startswith("annot_")}))
     data.shown = select_cards(data.tuples, max_cards, seed)
     return data
 
@@ -618,6 +626,53 @@ def _section_failed(data: ReportData) -> str:
             f'</th><th>debug</th></tr></thead><tbody>{"".join(rows)}</tbody></table>{empty}</section>')
 
 
+def annotated_stats(data: ReportData) -> dict[str, Any]:
+    """Overall figures of the detector against the annotators' boxes, over the clips that have
+    annotated frames: mean of the clips' mean IoUs (hands, active object) and the share of
+    clips whose detector's active object is the object of change."""
+    clips = [t for t in data.tuples if (t.annot.get("annot_frames") or 0) > 0]
+    hands = [t.annot["annot_hand_iou"] for t in clips if t.annot.get("annot_hand_iou") is not None]
+    objs = [t.annot["annot_object_iou"] for t in clips if t.annot.get("annot_object_iou") is not None]
+    match = [bool(t.annot["annot_active_match"]) for t in clips if t.annot.get("annot_active_match") is not None]
+    return {"clips": len(clips), "frames": sum(int(t.annot["annot_frames"]) for t in clips),
+            "hand_iou": float(np.mean(hands)) if hands else float("nan"),
+            "object_iou": float(np.mean(objs)) if objs else float("nan"),
+            "matched": sum(match), "judged": len(match),
+            "match_share": sum(match) / len(match) if match else float("nan")}
+
+
+def _section_annotated(data: ReportData) -> str:
+    s = annotated_stats(data)
+    if not s["clips"]:
+        return ""
+    rows = []
+    for t in data.tuples:
+        a = t.annot
+        if not (a.get("annot_frames") or 0):
+            continue
+        m = a.get("annot_active_match")
+        mark = "–" if m is None else ("yes" if m else "no")
+        hi, oi = _num(a.get("annot_hand_iou")), _num(a.get("annot_object_iou"))
+        rows.append(f"<tr data-clip='{_e(t.clip_id)}'><td>{_e(t.clip_id)}</td><td>{_e(t.narration)}</td>"
+                    f"<td class='n'>{int(a['annot_frames'])}</td><td class='n' data-v='{_attr(hi)}'>{_fmt(hi, 2)}</td>"
+                    f"<td class='n' data-v='{_attr(oi)}'>{_fmt(oi, 2)}</td><td>{mark}</td></tr>")
+    share = "–" if not s["judged"] else f'{s["matched"]}/{s["judged"]} ({100.0 * s["match_share"]:.0f} %)'
+    return (
+        '<section id="annotated"><h2>Detector against the annotators&#39; boxes</h2>'
+        f'<div class="kpis"><div class="kpi"><b id="annot-clips">{s["clips"]}</b>clips with annotated frames</div>'
+        f'<div class="kpi"><b id="annot-hand-iou">{_fmt(s["hand_iou"], 2)}</b>mean hand IoU</div>'
+        f'<div class="kpi"><b id="annot-object-iou">{_fmt(s["object_iou"], 2)}</b>mean active-object IoU</div>'
+        f'<div class="kpi"><b id="annot-match">{share}</b>active object = object of change</div></div>'
+        f'<p class="muted">On the {s["frames"]} sampled frames that carry the annotators\' boxes (Ego4D critical '
+        'frames) those boxes replace the detector\'s; the detector\'s own boxes on the same frames are compared '
+        'with them here: the IoU of its best hand of each annotated side, of its active object (the object its '
+        'hand-object matching pairs with a hand in contact) with the object of change, and whether that object '
+        'is the object of change (IoU &ge; 0.5 on at least half of the frames).</p>'
+        '<table id="annot-table" class="sortable"><thead><tr><th>clip</th><th>narration</th><th class="n">frames'
+        '</th><th class="n">hand IoU</th><th class="n">active-object IoU</th><th>active object = object of change'
+        f'</th></tr></thead><tbody>{"".join(rows)}</tbody></table></section>')
+
+
 def _section_config(data: ReportData) -> str:
     c = data.config
 
@@ -639,7 +694,7 @@ def render_html(data: ReportData) -> str:
     """The whole page as one string (no external resources)."""
     when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime())
     body = "".join([_section_summary(data), _section_table1(data), _section_stages(data), _section_quality(data),
-                    _section_tuples(data), _section_failed(data), _section_config(data)])
+                    _section_annotated(data), _section_tuples(data), _section_failed(data), _section_config(data)])
     return (
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
