@@ -19,7 +19,7 @@ model is installed, else the colour detector "offline").
    in most of the decided frames after it).
 4. The object's box on every frame: the parts found after the grasp (the fingers hide a
    different part in each frame) carried back into the grasp frame by the hand's similarity and
-   pooled; that box carried along by the hand's similarity after the grasp, and back through the
+   pooled (a pixel seen in `pool_share` of those frames), with the fingers that cover it; that box carried along by the hand's similarity after the grasp, and back through the
    camera before it (the object rests in the world until the hand takes it).
 5. Contact: the hand holding it is "portable" from `contact_lead` frames before the grasp on,
    with offset = object centre - hand centre; other hands "none".
@@ -64,6 +64,8 @@ class HandObjectParams:
     reach_frac: float = 1.2  # the search region: the hand's box grown by this
     tip_reach_frac: float = 0.2  # the grip zone: the hand's hull grown by this
     grip_share: float = 0.05  # an object component has at least this share of its pixels in it
+    pool_share: float = 0.3  # the object's extent: pixels seen in this share of the frames after the grasp
+    hidden_frac: float = 0.3  # ... and the fingers' pixels within this x the hand's scale of them
     hand_pad_frac: float = 0.12  # the hand's own pixels: its silhouette dilated by this
     min_object_frac: float = 0.15  # smallest object: this x scale^2 pixels
     colour_k: float = 2.5  # hand colour: within colour_k robust sigmas on each YCrCb channel
@@ -222,6 +224,15 @@ def grip_zone(lm: np.ndarray, shape: tuple[int, int], reach_frac: float) -> np.n
     return cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
 
 
+def hidden_by_fingers(obj: np.ndarray, lm: np.ndarray, reach_frac: float) -> np.ndarray:
+    """The object's mask (H, W) bool with the part the fingers hide: the hand's own silhouette
+    within reach_frac x its scale of the seen object pixels (a grasped object runs on under the
+    fingers that hold it, as a detector's box of the object would)."""
+    r = max(1, int(round(reach_frac * hand_scale(lm))))
+    near = cv2.dilate(obj.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+    return obj | (near & hand_mask(lm, obj.shape))
+
+
 def _mask_box(m: np.ndarray) -> Box:
     ys, xs = np.nonzero(m)
     return Box(float(xs.min()) - 0.5, float(ys.min()) - 0.5, float(xs.max()) + 0.5, float(ys.max()) + 0.5)
@@ -292,15 +303,23 @@ def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: 
     # The object's extent: the fingers hide a different part of it in every frame, so the parts
     # seen after the grasp are carried back into the grasp frame by the hand's motion (the
     # object moves with it) and pooled.
-    whole = np.zeros((h, w), dtype=np.uint8)
+    votes = np.zeros((h, w), dtype=np.int32)
+    n_masks = 0
     for k, m in found.items():
         if k < grasp:
             continue
         lm_k = tr.landmarks(k)
         S = similarity_between(lm_k, lm_g) if lm_k is not None else None
         if S is not None:
-            whole |= cv2.warpAffine(m.astype(np.uint8), S, (w, h), flags=cv2.INTER_NEAREST)
-    box_g = _mask_box(whole > 0) if whole.any() else _mask_box(found[grasp])
+            votes += cv2.warpAffine(m.astype(np.uint8), S, (w, h), flags=cv2.INTER_NEAREST)
+            n_masks += 1
+    # a pixel of the object is seen in several frames; a patch of background that happened to
+    # move like the hand once is not (with fewer than 3 views, any view counts)
+    need = 1 if n_masks < 3 else max(2, int(np.ceil(p.pool_share * n_masks)))
+    whole = votes >= need
+    if not whole.any():
+        whole = found[grasp]
+    box_g = _mask_box(hidden_by_fingers(whole, lm_g, p.hidden_frac))
     for k in range(T):
         if k == grasp:
             boxes[k] = box_g
