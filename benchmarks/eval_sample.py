@@ -37,8 +37,10 @@ def main() -> None:
         root = ROOT / "data_samples" / layout
         run = runs / layout
         if not (run / "done").is_dir():
+            # the Ego4D sample's ground truth is at its critical frames (pre_frame, pnr_frame)
+            times = ["--times", "critical"] if layout == "ego4d" else []
             subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", "build", str(root), "--source", layout,
-                            "--out", str(run)], check=True)
+                            "--out", str(run), *times], check=True)
         gold = write_annotations(annotations_from_ground_truth(root, seed=args.seed), run / "eval" / "gold-annotations.jsonl")
         report = evaluate_files([run], gold, names=[f"pipeline ({layout})"])
         paths = write_report(report, run / "eval")
