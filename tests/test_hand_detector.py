@@ -97,3 +97,21 @@ def test_auto_runs_the_hand_model_when_it_can_else_the_colour_detector(monkeypat
     rows = available.backend_report()
     assert any(r["name"] == "hands" and not r["available"] and "mediapipe" in r["why"] for r in rows)
     assert available.format_report(rows).rstrip().endswith("(the hand model cannot run: see detector/hands)")
+
+
+def test_with_a_focus_the_hand_model_runs_only_from_a_few_frames_before_f_inter():
+    frames, boxes, hands = _scene()
+    seen = []
+
+    class Counting(FakeHandModel):
+        def estimate(self, fr):
+            seen.append(len(fr))
+            return super().estimate(fr)
+
+    # the hand model sees frames 2.. (landmarks of those frames): shift the fake's list to match
+    det = HandObjectDetector(model=Counting(hands[2:]), hand_pre_frames=3).detect(frames, list(range(T)), focus=5)
+    assert seen == [T - 2]
+    assert all(not d.hands and not d.objects for d in det[:2])
+    assert all(len(d.hands) == 1 for d in det[2:])
+    for k in range(GRASP - 1, T):  # the object is still found where the hand model looked
+        assert box_iou(det[k].objects[0].box, boxes[k]) > 0.6, k

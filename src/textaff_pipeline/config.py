@@ -63,6 +63,7 @@ class DetectConfig:
     hand_complexity: int = 0  # hand model: 0 lite, 1 full
     hand_upscale: float = 1.5  # hand model: frames enlarged by this before the model (small hands)
     hand_min_confidence: float = 0.5  # hand model: palm detection confidence
+    hand_pre_frames: int = 6  # hand model: runs on F_inter, after it, and this many frames before (-1: all)
 
 
 @dataclass(frozen=True)

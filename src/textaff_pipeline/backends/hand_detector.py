@@ -80,9 +80,10 @@ class HandObjectDetector:
 
     def __init__(self, offline_scale: float = 0.5, hand_mode: str = "image", hand_complexity: int = 0,
                  hand_upscale: float = 1.5, hand_min_confidence: float = 0.5,
-                 offline_max_hands: int = 2, params: HandObjectParams | None = None,
+                 offline_max_hands: int = 2, hand_pre_frames: int = 6, params: HandObjectParams | None = None,
                  model: Any = None):
         self.scale = float(offline_scale)
+        self.pre_frames = int(hand_pre_frames)  # < 0: every frame
         self.p = params or HandObjectParams()
         self.model = model if model is not None else HandModel(
             mode=hand_mode, model_complexity=hand_complexity, max_hands=offline_max_hands,
@@ -92,22 +93,28 @@ class HandObjectDetector:
     def check(hand_complexity: int = 0, **_: Any) -> str | None:
         return hand_model_problem(int(hand_complexity))
 
-    def detect(self, frames: Sequence[np.ndarray], frame_indices: Sequence[int]) -> list[FrameDetections]:
+    def detect(self, frames: Sequence[np.ndarray], frame_indices: Sequence[int],
+               focus: int | None = None) -> list[FrameDetections]:
         """frames: T x (H, W, 3) uint8 RGB of one clip, in time order -> one FrameDetections per
-        frame, in pixels of the given frames (hands carry their landmarks)."""
+        frame, in pixels of the given frames (hands carry their landmarks). focus: the position
+        of F_inter, when known: the hand model then runs on it, the frames after it and the
+        `hand_pre_frames` before it (where the grasp is looked for); earlier frames get no
+        detections, so a long observation span costs no more than a short one."""
         if len(frames) != len(frame_indices):
             raise ValueError(f"{len(frames)} frames but {len(frame_indices)} frame indices")
         if not frames:
             return []
         T = len(frames)
         H, W = frames[0].shape[:2]
-        tracks = link_hands(self.model.estimate(frames))
+        first = 0 if focus is None or self.pre_frames < 0 else max(0, int(focus) - self.pre_frames)
+        poses = [[] for _ in range(first)] + list(self.model.estimate(frames[first:]))
+        tracks = link_hands(poses)
         objects: list[Box | None] = [None] * T
         holder: int | None = None  # index of the hand track that holds the object
         grasp: int | None = None
         if T >= 2 and tracks:
             cam = camera_homographies(frames, self.scale)  # (T, 3, 3): frame k px -> frame 0 px
-            found = held_object(frames, tracks, cam, self.p)
+            found = held_object(frames, tracks, cam, self.p, first)
             if found is not None:
                 holder, grasp, objects = found
         out = []
@@ -256,8 +263,9 @@ def _carry_box(box: Box, M: np.ndarray, size: tuple[int, int]) -> Box | None:
 
 
 def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: np.ndarray,
-                p: HandObjectParams) -> tuple[int, int, list[Box | None]] | None:
-    """(index of the holding hand track, grasp frame, object box per frame) or None."""
+                p: HandObjectParams, first: int = 0) -> tuple[int, int, list[Box | None]] | None:
+    """(index of the holding hand track, grasp frame, object box per frame: None before
+    `first`, where the hand model did not look) or None."""
     T = len(frames)
     h, w = frames[0].shape[:2]
     blurred = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), p.blur_sigma) for f in frames]
@@ -320,7 +328,7 @@ def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: 
     if not whole.any():
         whole = found[grasp]
     box_g = _mask_box(hidden_by_fingers(whole, lm_g, p.hidden_frac))
-    for k in range(T):
+    for k in range(first, T):
         if k == grasp:
             boxes[k] = box_g
         elif k < grasp:

@@ -15,6 +15,7 @@ Backends (config `detect.backend`):
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Mapping, Sequence
 
 from ..backends.detections_formats import load_detections
@@ -26,6 +27,15 @@ from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
 FILE = "file"
+
+
+def _takes(fn: Any, name: str) -> bool:
+    """Whether a backend's method accepts the keyword `name` (optional extensions of the narrow
+    interface, e.g. the hand detector's `focus`)."""
+    try:
+        return name in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 class DetectStage:
@@ -88,7 +98,9 @@ class DetectStage:
         if backend == FILE:
             state.detections = self._file_detections(state)
         else:
-            dets = list(self._detector(backend).detect(state.frames, state.frame_indices))
+            det = self._detector(backend)
+            extra = {"focus": state.i_inter} if _takes(det.detect, "focus") else {}
+            dets = list(det.detect(state.frames, state.frame_indices, **extra))
             if len(dets) != len(state.frames):
                 raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "
                                 f"of detections for {len(state.frames)} frames")
