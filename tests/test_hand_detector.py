@@ -115,3 +115,24 @@ def test_with_a_focus_the_hand_model_runs_only_from_a_few_frames_before_f_inter(
     assert all(len(d.hands) == 1 for d in det[2:])
     for k in range(GRASP - 1, T):  # the object is still found where the hand model looked
         assert box_iou(det[k].objects[0].box, boxes[k]) > 0.6, k
+
+
+def test_frames_closer_than_min_dt_are_skipped_and_interpolated():
+    from textaff_pipeline.backends.hand_detector import model_frames
+
+    times = [0.0, 0.2, 0.4, 0.6, 0.667, 0.733, 0.8, 0.867, 0.933, 1.0]  # 5 fps, then 15 fps
+    assert model_frames(10, 0, 3, times, 0.1) == [0, 1, 2, 3, 5, 7, 9]
+    assert model_frames(10, 2, 3, times, 0.0) == list(range(2, 10))
+    frames, boxes, hands = _scene()
+    seen = []
+
+    class Counting(FakeHandModel):
+        def estimate(self, fr):
+            seen.append(len(fr))
+            return [[HandPose(hands[k].copy(), "right", 0.9)] for k in (0, 2, 4, 6, 8, 9)]
+
+    t = [0.05 * k for k in range(T)]  # 20 fps: every other frame for the model, and the last
+    det = HandObjectDetector(model=Counting(hands)).detect(frames, list(range(T)), times=t)
+    assert seen == [6]
+    for k in (1, 5, 7):  # interpolated from the neighbours (the hand moves linearly there)
+        np.testing.assert_allclose(np.asarray(det[k].hands[0].landmarks), hands[k], atol=1e-6)

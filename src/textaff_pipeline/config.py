@@ -64,6 +64,7 @@ class DetectConfig:
     hand_upscale: float = 1.5  # hand model: frames enlarged by this before the model (small hands)
     hand_min_confidence: float = 0.5  # hand model: palm detection confidence
     hand_pre_frames: int = 6  # hand model: runs on F_inter, after it, and this many frames before (-1: all)
+    hand_min_dt: float = 0.1  # hand model: skips frames closer than this (s) to the last it saw
 
 
 @dataclass(frozen=True)

@@ -80,10 +80,11 @@ class HandObjectDetector:
 
     def __init__(self, offline_scale: float = 0.5, hand_mode: str = "image", hand_complexity: int = 0,
                  hand_upscale: float = 1.5, hand_min_confidence: float = 0.5,
-                 offline_max_hands: int = 2, hand_pre_frames: int = 6, params: HandObjectParams | None = None,
+                 offline_max_hands: int = 2, hand_pre_frames: int = 6, hand_min_dt: float = 0.1, params: HandObjectParams | None = None,
                  model: Any = None):
         self.scale = float(offline_scale)
         self.pre_frames = int(hand_pre_frames)  # < 0: every frame
+        self.min_dt = float(hand_min_dt)
         self.p = params or HandObjectParams()
         self.model = model if model is not None else HandModel(
             mode=hand_mode, model_complexity=hand_complexity, max_hands=offline_max_hands,
@@ -94,12 +95,14 @@ class HandObjectDetector:
         return hand_model_problem(int(hand_complexity))
 
     def detect(self, frames: Sequence[np.ndarray], frame_indices: Sequence[int],
-               focus: int | None = None) -> list[FrameDetections]:
+               focus: int | None = None, times: Sequence[float] | None = None) -> list[FrameDetections]:
         """frames: T x (H, W, 3) uint8 RGB of one clip, in time order -> one FrameDetections per
         frame, in pixels of the given frames (hands carry their landmarks). focus: the position
         of F_inter, when known: the hand model then runs on it, the frames after it and the
         `hand_pre_frames` before it (where the grasp is looked for); earlier frames get no
-        detections, so a long observation span costs no more than a short one."""
+        detections, so a long observation span costs no more than a short one. times (T,)
+        seconds: frames closer than `hand_min_dt` to the last one the model saw are skipped and
+        their poses interpolated (the 15 fps tracking window costs the model 7.5 fps)."""
         if len(frames) != len(frame_indices):
             raise ValueError(f"{len(frames)} frames but {len(frame_indices)} frame indices")
         if not frames:
@@ -107,8 +110,12 @@ class HandObjectDetector:
         T = len(frames)
         H, W = frames[0].shape[:2]
         first = 0 if focus is None or self.pre_frames < 0 else max(0, int(focus) - self.pre_frames)
-        poses = [[] for _ in range(first)] + list(self.model.estimate(frames[first:]))
-        tracks = link_hands(poses)
+        run = model_frames(T, first, focus, times, self.min_dt)
+        found = self.model.estimate([frames[k] for k in run])
+        poses: list[list] = [[] for _ in range(T)]
+        for k, ps in zip(run, found):
+            poses[k] = list(ps)
+        tracks = link_hands(poses, max_gap=max(2, _longest_skip(run)))
         objects: list[Box | None] = [None] * T
         holder: int | None = None  # index of the hand track that holds the object
         grasp: int | None = None
@@ -135,6 +142,24 @@ class HandObjectDetector:
             objs = (DetObject(obj, 1.0),) if obj is not None else ()
             out.append(FrameDetections(int(idx), tuple(hands), objs))
         return out
+
+
+def model_frames(T: int, first: int, focus: int | None, times: Sequence[float] | None,
+                 min_dt: float) -> list[int]:
+    """Positions the hand model runs on: from `first` on, skipping a frame less than min_dt
+    seconds after the last one kept (F_inter and the last frame are always kept)."""
+    if times is None or min_dt <= 0:
+        return list(range(first, T))
+    keep: list[int] = []
+    for k in range(first, T):
+        if not keep or k in (focus, T - 1) or times[k] - times[keep[-1]] >= min_dt - 1e-6:
+            keep.append(k)
+    return keep
+
+
+def _longest_skip(run: Sequence[int]) -> int:
+    """The most frames skipped between two the model saw."""
+    return max([b - a - 1 for a, b in zip(run[:-1], run[1:])], default=0)
 
 
 def camera_homographies(frames: Sequence[np.ndarray], scale: float) -> np.ndarray:

@@ -99,7 +99,8 @@ class DetectStage:
             state.detections = self._file_detections(state)
         else:
             det = self._detector(backend)
-            extra = {"focus": state.i_inter} if _takes(det.detect, "focus") else {}
+            extra = {k: v for k, v in (("focus", state.i_inter), ("times", state.frame_times))
+                     if _takes(det.detect, k)}
             dets = list(det.detect(state.frames, state.frame_indices, **extra))
             if len(dets) != len(state.frames):
                 raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "
