@@ -10,7 +10,7 @@ Clips (tests/data/real/, licences beside them; loaded by tests/real_data.py, as 
   a homography is only the dominant-plane approximation), F_obs the first, F_inter the last;
   the hand in the last two frames masked.
 
-The chain: vision.homography.build_chain with the default HomographyConfig (what the stage
+The chain: vision.chain.build_chain with the default HomographyConfig (what the stage
 calls). The ruler: dense DIS optical flow between F_obs and frame k warped into it by the
 chain, median over the background (the counter; apple boxes and the warped image's edge left
 out). "identity" is the same ruler with no motion compensation: the camera motion itself (DIS

@@ -22,7 +22,7 @@ import numpy as np
 
 from textaff_pipeline.config import HomographyConfig
 from textaff_pipeline.types import Box
-from textaff_pipeline.vision.homography import ChainResult, build_chain
+from textaff_pipeline.vision.chain import ChainResult, build_chain
 from textaff_pipeline.vision.masks import boxes_mask
 
 REAL = Path(__file__).resolve().parent / "data" / "real"
@@ -50,7 +50,7 @@ class Clip:
     names: list[str]  # which source frame each position is
 
     def chain(self, cfg: HomographyConfig | None = None) -> ChainResult:
-        """The stage's chain (vision.homography.build_chain) with the default config."""
+        """The stage's chain (vision.chain.build_chain) with the default config."""
         return build_chain(self.grays, self.masks, self.i_obs, self.i_inter, self.i_end,
                            cfg or HomographyConfig())
 

@@ -46,7 +46,7 @@ from textaff_pipeline.runner import load_run_config
 from textaff_pipeline.state import Unit, done_units, pending_units, read_errors, read_tuples, run_status
 from textaff_pipeline.synth import read_ground_truth
 from textaff_pipeline.types import Box, ClipRef, ClipState, DetObject, FrameDetections, Hand
-from textaff_pipeline.vision.homography import LinkResult
+from textaff_pipeline.vision.links import LinkResult
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "data_samples" / "local"

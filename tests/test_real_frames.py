@@ -3,7 +3,7 @@ camera motion, and the one real 100DOH record through the project's EPIC reader 
 
 - The CoTracker apple clip: a hand-held camera over a flat counter, so the true motion between
   frames is a homography everywhere but on the apple. The chain the homography stage builds
-  (vision.homography.build_chain, the default HomographyConfig, the apple's box masked as a
+  (vision.chain.build_chain, the default HomographyConfig, the apple's box masked as a
   moving box) is scored by an independent ruler (tests/real_data.py: dense DIS flow between
   F_obs and the frame warped into it, median over the counter).
 - EPIC-KITCHENS P28_101: a wearer walking in and turning (strong pan and tilt, a 3-D scene, so a

@@ -12,7 +12,9 @@ from skimage import data
 
 from textaff_pipeline.config import ConfigError, HomographyConfig
 from textaff_pipeline.types import Box
+from textaff_pipeline.vision import chain as hc
 from textaff_pipeline.vision import homography as hg
+from textaff_pipeline.vision import links as hl
 from textaff_pipeline.vision.masks import boxes_mask, combine
 
 W, H = 320, 180
@@ -65,7 +67,7 @@ FLOW = HomographyConfig(method="magsac", reproj_px=1.0)  # the defaults: flow li
 
 
 def test_identity_warp_gives_identity(frame):
-    lk = hg.estimate_homography(frame, frame, None, None, CFG)
+    lk = hl.estimate_homography(frame, frame, None, None, CFG)
     assert lk.ok, lk.reason
     assert hg.corner_error(lk.H, np.eye(3), frame.shape) < 0.05
     assert lk.inlier_rmse < 0.05
@@ -87,7 +89,7 @@ def test_known_homography_is_recovered(frame, feature, method, n, tol):
     M = np.array([[1.03, 0.04, -7.5], [-0.03, 0.98, 5.25], [4e-5, -3e-5, 1.0]])
     warped = cv2.warpPerspective(frame, M, (W, H))  # pixel p of `frame` lands at M p
     cfg = dataclasses.replace(CFG, feature=feature, method=method, n_features=n)
-    lk = hg.estimate_homography(frame, warped, None, None, cfg)
+    lk = hl.estimate_homography(frame, warped, None, None, cfg)
     assert lk.ok, lk.reason
     # H maps the warped image back into `frame`: M^-1
     assert hg.corner_error(lk.H, np.linalg.inv(M), frame.shape) < tol
@@ -116,7 +118,7 @@ def test_chain_maps_every_frame_into_obs(base):
     Ms = [camera(k) for k in range(12)]
     grays = [render(base, M) for M in Ms]
     i_obs, i_inter, i_end = 0, 7, 11
-    res = hg.build_chain(grays, [None] * 12, i_obs, i_inter, i_end, CFG)
+    res = hc.build_chain(grays, [None] * 12, i_obs, i_inter, i_end, CFG)
     assert res.ok, res.reason
     assert res.refined and res.skipped == [] and res.unreached == []
     assert sorted(res.H_to_obs) == list(range(12))
@@ -133,7 +135,7 @@ def test_chain_with_stride_and_without_refinement(base):
     Ms = [camera(k, dx=2.0) for k in range(10)]
     grays = [render(base, M) for M in Ms]
     cfg = dataclasses.replace(CFG, stride=3, refine_direct=False, track_direct=False)
-    res = hg.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
     assert res.ok, res.reason
     assert not res.refined
     # obs span backbone 0 -> 3 -> 5; every tracking frame 5..9 reached
@@ -145,8 +147,8 @@ def test_chain_with_stride_and_without_refinement(base):
 def test_masked_boxes_hold_no_features(frame):
     boxes = [Box(40, 30, 140, 120), Box(200, 60, 300, 170)]
     mask = boxes_mask(frame.shape, boxes, pad_px=5)
-    f_all = hg.detect_features(frame, None, CFG)
-    f = hg.detect_features(frame, mask, CFG)
+    f_all = hl.detect_features(frame, None, CFG)
+    f = hl.detect_features(frame, mask, CFG)
     assert f.n > 50
     r = np.rint(f.pts).astype(int)  # pixel each keypoint sits in
     assert np.all(mask[r[:, 1], r[:, 0]] == 255)
@@ -166,11 +168,11 @@ def test_mask_removes_an_independently_moving_patch(frame):
     a = frame.copy()
     a[30:170, 10:160] = patch
     b[30:170, 120:270] = patch
-    bare = hg.estimate_homography(a, b, None, None, CFG)
+    bare = hl.estimate_homography(a, b, None, None, CFG)
     assert not bare.ok or hg.corner_error(bare.H, np.linalg.inv(M), a.shape) > 5.0
     ma = boxes_mask(a.shape, [Box(10, 30, 160, 170)], pad_px=4)
     mb = boxes_mask(b.shape, [Box(120, 30, 270, 170)], pad_px=4)
-    lk = hg.estimate_homography(a, b, ma, mb, CFG)
+    lk = hl.estimate_homography(a, b, ma, mb, CFG)
     assert lk.ok, lk.reason
     assert hg.corner_error(lk.H, np.linalg.inv(M), a.shape) < 0.5
     assert combine(ma, None, mb) is not None and combine(None, None) is None
@@ -178,13 +180,13 @@ def test_mask_removes_an_independently_moving_patch(frame):
 
 def test_textureless_pair_fails_with_a_reason():
     blank = np.full((H, W), 128, np.uint8)
-    lk = hg.estimate_homography(blank, blank, None, None, CFG)
+    lk = hl.estimate_homography(blank, blank, None, None, CFG)
     assert not lk.ok and lk.H is None
     assert "textureless" in lk.reason
     smooth = np.tile(np.linspace(60, 200, W).astype(np.uint8), (H, 1))  # a wall with a gradient
-    lk = hg.estimate_homography(smooth, smooth, None, None, CFG)
+    lk = hl.estimate_homography(smooth, smooth, None, None, CFG)
     assert not lk.ok and lk.H is None
-    res = hg.build_chain([blank] * 4, [None] * 4, 0, 2, 3, CFG)
+    res = hc.build_chain([blank] * 4, [None] * 4, 0, 2, 3, CFG)
     assert not res.ok and res.reason
     assert 2 not in res.H_to_obs  # F_inter got no homography at all, identity or otherwise
 
@@ -193,7 +195,7 @@ def test_skip_policy_bridges_a_corrupted_frame_and_fail_policy_fails(base):
     Ms = [camera(k) for k in range(9)]
     grays = [render(base, M) for M in Ms]
     grays[3] = noise_frame(0)  # a corrupted frame in the observation span
-    skip = hg.build_chain(grays, [None] * 9, 0, 6, 8, dataclasses.replace(CFG, policy="skip", max_skips=2))
+    skip = hc.build_chain(grays, [None] * 9, 0, 6, 8, dataclasses.replace(CFG, policy="skip", max_skips=2))
     assert skip.ok, skip.reason
     assert skip.skipped == [3] and 3 not in skip.H_to_obs
     for k in (0, 1, 2, 4, 5, 6, 7, 8):
@@ -201,7 +203,7 @@ def test_skip_policy_bridges_a_corrupted_frame_and_fail_policy_fails(base):
     broken = [lk for lk in skip.links if not lk.ok]
     assert [(lk.pos_a, lk.pos_b) for lk in broken] == [(2, 3)]
 
-    fail = hg.build_chain(grays, [None] * 9, 0, 6, 8, dataclasses.replace(CFG, policy="fail"))
+    fail = hc.build_chain(grays, [None] * 9, 0, 6, 8, dataclasses.replace(CFG, policy="fail"))
     assert not fail.ok
     assert "2->3" in fail.reason and "fail" in fail.reason
     assert 6 not in fail.H_to_obs
@@ -214,25 +216,25 @@ def test_skip_limits(base):
     # two corrupted frames in a row before F_inter: more than max_skips -> the chain fails
     g = list(grays)
     g[2], g[3] = noise_frame(1), noise_frame(2)
-    res = hg.build_chain(g, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(g, [None] * 10, 0, 5, 9, cfg)
     assert not res.ok and "consecutive" in res.reason
     # F_inter itself corrupted: cannot be skipped
     g = list(grays)
     g[5] = noise_frame(3)
-    res = hg.build_chain(g, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(g, [None] * 10, 0, 5, 9, cfg)
     assert not res.ok and "F_inter" in res.reason
     # tracking window: one bad frame is bridged, a gap too long leaves the rest unreached
     g = list(grays)
     g[6] = noise_frame(4)
-    res = hg.build_chain(g, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(g, [None] * 10, 0, 5, 9, cfg)
     assert res.ok and res.skipped == [6] and res.unreached == []
     assert sorted(res.H_to_obs) == [0, 1, 2, 3, 4, 5, 7, 8, 9]
     g[7] = noise_frame(5)
-    res = hg.build_chain(g, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(g, [None] * 10, 0, 5, 9, cfg)
     assert res.ok and res.skipped == [] and res.unreached == [6, 7, 8, 9]
     assert max(res.H_to_obs) == 5
     # matching tracking frames to F_inter directly reaches the frames after the gap
-    res = hg.build_chain(g, [None] * 10, 0, 5, 9, dataclasses.replace(cfg, track_direct=True))
+    res = hc.build_chain(g, [None] * 10, 0, 5, 9, dataclasses.replace(cfg, track_direct=True))
     assert res.ok and res.unreached == [6, 7]
     for k in (8, 9):
         assert hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) < 0.5
@@ -241,31 +243,31 @@ def test_skip_limits(base):
 def test_health_check_rejects_degenerate_homographies():
     cfg = dataclasses.replace(CFG, max_corner_shift=2.0)  # let the other checks speak
     shape = (H, W)
-    ok, _ = hg.link_health(np.eye(3), shape, cfg)
+    ok, _ = hl.link_health(np.eye(3), shape, cfg)
     assert ok is None
     mirror = np.diag([-1.0, 1.0, 1.0])
     mirror[0, 2] = W - 1
-    assert "mirror" in hg.link_health(mirror, shape, cfg)[0]
+    assert "mirror" in hl.link_health(mirror, shape, cfg)[0]
     shrink = np.diag([0.3, 0.3, 1.0])
     shrink[:2, 2] = [W * 0.35, H * 0.35]
-    assert "area" in hg.link_health(shrink, shape, cfg)[0]
+    assert "area" in hl.link_health(shrink, shape, cfg)[0]
     horizon = np.eye(3)
     horizon[2, 0] = -1.0 / 200.0  # the right part of the image goes to infinity
-    assert "infinity" in hg.link_health(horizon, shape, cfg)[0]
+    assert "infinity" in hl.link_health(horizon, shape, cfg)[0]
     far = np.eye(3)
     far[0, 2] = 0.8 * np.hypot(W, H)
-    assert hg.link_health(far, shape, cfg)[0] is None
-    assert "corner moved" in hg.link_health(far, shape, CFG)[0]
+    assert hl.link_health(far, shape, cfg)[0] is None
+    assert "corner moved" in hl.link_health(far, shape, CFG)[0]
 
 
 def test_config_errors():
     if not hasattr(cv2, "xfeatures2d"):
         with pytest.raises(ConfigError, match="xfeatures2d"):
-            hg.check_config(dataclasses.replace(CFG, feature="surf"))
+            hc.check_config(dataclasses.replace(CFG, feature="surf"))
     with pytest.raises(ConfigError, match="method"):
-        hg.check_config(dataclasses.replace(CFG, method="nonsense"))
+        hc.check_config(dataclasses.replace(CFG, method="nonsense"))
     with pytest.raises(ConfigError, match="policy"):
-        hg.check_config(dataclasses.replace(CFG, policy="identity"))
+        hc.check_config(dataclasses.replace(CFG, policy="identity"))
 
 
 def test_direct_links_remove_chain_drift(base):
@@ -275,8 +277,8 @@ def test_direct_links_remove_chain_drift(base):
     n = 22
     Ms = [camera(k, dx=2.0, dy=-1.0, rot_deg=0.2, zoom=0.002) for k in range(n)]
     grays = [render(base, M) for M in Ms]
-    chain = hg.build_chain(grays, [None] * n, 0, 15, 21, dataclasses.replace(CFG, refine_direct=False, track_direct=False))
-    direct = hg.build_chain(grays, [None] * n, 0, 15, 21, CFG)
+    chain = hc.build_chain(grays, [None] * n, 0, 15, 21, dataclasses.replace(CFG, refine_direct=False, track_direct=False))
+    direct = hc.build_chain(grays, [None] * n, 0, 15, 21, CFG)
     assert chain.ok and direct.ok and direct.refined and not chain.refined
     err = lambda res, k: hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W))
     assert err(direct, 15) < 0.2 and err(direct, 15) < 0.5 * err(chain, 15)
@@ -290,14 +292,14 @@ def test_direct_links_remove_chain_drift(base):
 def test_unhealthy_refinement_falls_back_to_the_chain(base, monkeypatch):
     Ms = [camera(k) for k in range(6)]
     grays = [render(base, M) for M in Ms]
-    plain = hg.build_chain(grays, [None] * 6, 0, 4, 5, dataclasses.replace(CFG, refine_direct=False))
+    plain = hc.build_chain(grays, [None] * 6, 0, 4, 5, dataclasses.replace(CFG, refine_direct=False))
     assert plain.ok
 
     def broken_refine(*args, **kwargs):
-        return hg.LinkResult(None, 0, 0, 0, 0, float("nan"), False, "too few keypoints", pos_a=0, pos_b=4, kind="refine")
+        return hl.LinkResult(None, 0, 0, 0, 0, float("nan"), False, "too few keypoints", pos_a=0, pos_b=4, kind="refine")
 
-    monkeypatch.setattr(hg, "_refine", broken_refine)
-    res = hg.build_chain(grays, [None] * 6, 0, 4, 5, CFG)
+    monkeypatch.setattr(hc, "_refine", broken_refine)
+    res = hc.build_chain(grays, [None] * 6, 0, 4, 5, CFG)
     assert res.ok and not res.refined
     assert [lk.kind for lk in res.links].count("refine") == 1
     for k in plain.H_to_obs:
@@ -320,19 +322,19 @@ def test_pyramid_level_convention_and_rescaling(frame):
 
     M = np.array([[1.02, 0.02, -6.0], [-0.015, 0.99, 4.5], [2e-5, -1e-5, 1.0]])
     warped = cv2.warpPerspective(frame, M, (W, H))
-    lk = hg.estimate_homography_flow(cv2.pyrDown(frame), cv2.pyrDown(warped), None, None, FLOW)
+    lk = hl.estimate_homography_flow(cv2.pyrDown(frame), cv2.pyrDown(warped), None, None, FLOW)
     assert lk.ok, lk.reason
     assert hg.corner_error(hg.rescale_homography(lk.H, 1), np.linalg.inv(M), (H, W)) < 0.6
 
 
 def test_flow_link_recovers_identity_and_a_known_homography(frame):
-    lk = hg.estimate_homography_flow(frame, frame, None, None, FLOW)
+    lk = hl.estimate_homography_flow(frame, frame, None, None, FLOW)
     assert lk.ok and lk.method == "flow", lk.reason
     assert hg.corner_error(lk.H, np.eye(3), frame.shape) < 0.05
     assert lk.n_inliers >= FLOW.min_inliers
     M = np.array([[1.02, 0.02, -4.5], [-0.015, 0.99, 3.25], [2e-5, -1e-5, 1.0]])
     warped = cv2.warpPerspective(frame, M, (W, H))
-    lk = hg.estimate_homography_flow(frame, warped, None, None, FLOW)
+    lk = hl.estimate_homography_flow(frame, warped, None, None, FLOW)
     assert lk.ok, lk.reason
     assert hg.corner_error(lk.H, np.linalg.inv(M), frame.shape) < 0.3
 
@@ -341,7 +343,7 @@ def test_flow_chain_maps_every_frame_into_obs(base):
     Ms = [camera(k) for k in range(12)]
     grays = [render(base, M) for M in Ms]
     i_obs, i_inter, i_end = 0, 7, 11
-    res = hg.build_chain(grays, [None] * 12, i_obs, i_inter, i_end, FLOW)
+    res = hc.build_chain(grays, [None] * 12, i_obs, i_inter, i_end, FLOW)
     assert res.ok, res.reason
     assert res.refined and res.skipped == [] and res.unreached == []
     assert sorted(res.H_to_obs) == list(range(12))
@@ -362,27 +364,27 @@ def test_flow_direct_links_are_seeded_by_the_previous_frame(base):
     cfg = dataclasses.replace(FLOW, flow_levels=0, flow_fallback=False, chain_level=0)
     Ms = [camera(k, dx=2.5, dy=0.0, rot_deg=0.0, zoom=0.0) for k in range(14)]
     grays = [render(base, M) for M in Ms]
-    res = hg.build_chain(grays, [None] * 14, 0, 1, 13, cfg)
+    res = hc.build_chain(grays, [None] * 14, 0, 1, 13, cfg)
     assert res.ok and res.unreached == [] and res.skipped == [], res.reason
     direct = [lk for lk in res.links if lk.kind == "direct"]
     assert len(direct) == 12 and all(lk.ok for lk in direct)
     for k in range(2, 14):
         assert hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) < 0.3, k
     # the same pair without the seed: 30 px is out of reach of one pyramid-less LK search
-    cold = hg.estimate_homography_flow(grays[1], grays[13], None, None, cfg)
+    cold = hl.estimate_homography_flow(grays[1], grays[13], None, None, cfg)
     assert not cold.ok or hg.corner_error(cold.H, truth_to_obs(Ms, 13, 1), (H, W)) > 5.0
 
 
 def test_broken_flow_link_is_retried_with_features(frame):
     cfg = dataclasses.replace(FLOW, flow_levels=0, chain_level=0)
     far = cv2.warpAffine(frame, np.float32([[1, 0, 40], [0, 1, -15]]), (W, H))  # out of LK's reach
-    res = hg.build_chain([frame, far], [None, None], 0, 1, 1, cfg)
+    res = hc.build_chain([frame, far], [None, None], 0, 1, 1, cfg)
     assert res.ok and res.refined, res.reason
     chain = [(lk.method, lk.ok) for lk in res.links if lk.kind == "chain"]
     assert chain == [("flow", False), ("features", True)]  # the broken attempt stays on the record
     truth = np.array([[1.0, 0, -40.0], [0, 1.0, 15.0], [0, 0, 1.0]])
     assert hg.corner_error(res.H_to_obs[1], truth, (H, W)) < 0.3
-    off = hg.build_chain([frame, far], [None, None], 0, 1, 1, dataclasses.replace(cfg, flow_fallback=False))
+    off = hc.build_chain([frame, far], [None, None], 0, 1, 1, dataclasses.replace(cfg, flow_fallback=False))
     assert not off.ok and "F_inter" in off.reason and 1 not in off.H_to_obs
 
 
@@ -396,30 +398,30 @@ def test_flow_mask_removes_an_independently_moving_patch(frame):
     cfg = dataclasses.replace(FLOW, flow_fallback=False)
     ma = boxes_mask(a.shape, [Box(10, 30, 160, 170)], pad_px=4)
     mb = boxes_mask(b.shape, [Box(14, 30, 164, 170)], pad_px=4)
-    lk = hg.estimate_homography_flow(a, b, ma, mb, cfg)
+    lk = hl.estimate_homography_flow(a, b, ma, mb, cfg)
     assert lk.ok, lk.reason
     assert hg.corner_error(lk.H, np.linalg.inv(M), a.shape) < 0.3
-    fa = hg.FlowFrame(a, ma)
+    fa = hl.FlowFrame(a, ma)
     c = np.rint(fa.corners(cfg)).astype(int)
     assert len(c) > 30 and np.all(ma[c[:, 1], c[:, 0]] == 255)  # no corner on the masked patch
-    pa, pb = hg.flow_correspondences(fa, hg.FlowFrame(b, mb), fa.corners(cfg), cfg)
+    pa, pb = hl.flow_correspondences(fa, hl.FlowFrame(b, mb), fa.corners(cfg), cfg)
     r = np.rint(pb).astype(int)
     assert len(pb) > 30 and np.all(mb[r[:, 1], r[:, 0]] == 255)  # none lands on it in b either
 
 
 def test_flow_never_makes_a_homography_of_a_textureless_wall():
     blank = np.full((H, W), 128, np.uint8)
-    lk = hg.estimate_homography_flow(blank, blank, None, None, FLOW)
+    lk = hl.estimate_homography_flow(blank, blank, None, None, FLOW)
     assert not lk.ok and lk.H is None and "textureless" in lk.reason
     smooth = np.tile(np.linspace(60, 200, W).astype(np.uint8), (H, 1))
-    lk = hg.estimate_homography_flow(smooth, smooth, None, None, FLOW)
+    lk = hl.estimate_homography_flow(smooth, smooth, None, None, FLOW)
     assert not lk.ok and lk.H is None and "textureless" in lk.reason
     rng = np.random.default_rng(5)  # the wall with sensor noise, moved: the noise does not move with it
     walls = [np.clip(np.roll(smooth, 3 * k, axis=1) + rng.normal(0, 2, smooth.shape), 0, 255).astype(np.uint8)
              for k in range(4)]
-    res = hg.build_chain(walls, [None] * 4, 0, 2, 3, FLOW)
+    res = hc.build_chain(walls, [None] * 4, 0, 2, 3, FLOW)
     assert not res.ok and res.reason and 2 not in res.H_to_obs
-    res = hg.build_chain([blank] * 4, [None] * 4, 0, 2, 3, FLOW)
+    res = hc.build_chain([blank] * 4, [None] * 4, 0, 2, 3, FLOW)
     assert not res.ok and 2 not in res.H_to_obs
 
 
@@ -428,14 +430,14 @@ def test_flow_tracking_window_skips_a_corrupted_frame(base):
     grays = [render(base, M) for M in Ms]
     grays[7] = noise_frame(4)
     cfg = dataclasses.replace(FLOW, max_skips=1)
-    res = hg.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
     assert res.ok and res.skipped == [7] and res.unreached == [], res.reason
     for k in (5, 6, 8, 9):
         assert hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W)) < 0.3, k
-    fail = hg.build_chain(grays, [None] * 10, 0, 5, 9, dataclasses.replace(cfg, policy="fail"))
+    fail = hc.build_chain(grays, [None] * 10, 0, 5, 9, dataclasses.replace(cfg, policy="fail"))
     assert not fail.ok and "5->7" in fail.reason and 7 not in fail.H_to_obs
     grays[8] = noise_frame(5)  # two in a row: more than max_skips, but F_inter still reaches 9
-    res = hg.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
+    res = hc.build_chain(grays, [None] * 10, 0, 5, 9, cfg)
     assert res.ok and res.skipped == [] and res.unreached == [7, 8]
     assert hg.corner_error(res.H_to_obs[9], truth_to_obs(Ms, 9), (H, W)) < 0.3
 
@@ -444,7 +446,7 @@ def test_flow_config_errors():
     for bad in (dict(links="sift"), dict(refine="orb"), dict(chain_level=-1), dict(flow_win=14),
                 dict(flow_corners=2)):
         with pytest.raises(ConfigError):
-            hg.check_config(dataclasses.replace(FLOW, **bad))
+            hc.check_config(dataclasses.replace(FLOW, **bad))
 
 
 def test_long_observation_spans_are_sampled_to_the_cap():

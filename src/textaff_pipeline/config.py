@@ -198,7 +198,7 @@ class ConfigError(ValueError):
 # ---- what each value may be ------------------------------------------------------------------
 # Types come from the dataclass fields; the ranges and choices below are declared per dotted key.
 # Backend names come from the registries (BACKEND_KEYS); homography's OpenCV-dependent choices
-# from vision/homography.check_config. load_config checks all of it before anything is written.
+# from vision/chain.check_config. load_config checks all of it before anything is written.
 
 
 @dataclass(frozen=True)
@@ -405,7 +405,7 @@ def validate_config(cfg: RunConfig) -> RunConfig:
     if cfg.track.chunk_overlap >= cfg.track.chunk_len:
         raise ConfigError(f"track.chunk_overlap={cfg.track.chunk_overlap!r}: must be < track.chunk_len "
                           f"({cfg.track.chunk_len})")
-    from .vision.homography import check_config
+    from .vision.chain import check_config
 
     check_config(cfg.homography)
     return cfg

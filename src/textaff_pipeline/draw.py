@@ -288,7 +288,7 @@ def draw_matches(img_a: np.ndarray, img_b: np.ndarray, pts_a: np.ndarray, pts_b:
 
 @dataclass(frozen=True)
 class ChainLink:
-    """One link of the homography chain, as drawn (see vision.homography.LinkResult)."""
+    """One link of the homography chain, as drawn (see vision.links.LinkResult)."""
 
     pos_a: int
     pos_b: int

@@ -362,7 +362,7 @@ def _links_doc(links: Sequence[Any]) -> list[dict[str, Any]]:
 
 
 def _links_from(docs: Sequence[dict[str, Any]]) -> list[Any]:
-    from .vision.homography import LinkResult
+    from .vision.links import LinkResult
 
     known = {f.name for f in dataclasses.fields(LinkResult)}
     out = []

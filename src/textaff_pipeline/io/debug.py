@@ -43,9 +43,9 @@ from ..config import RunConfig
 from ..types import Box, ClipState, ErrorRecord
 from ..vision.curve import CurveParams, curve_points
 from ..vision.handpose import interacting_hand
-from ..vision.homography import (FEATURES, FlowFrame, LinkResult, detect_features, estimate_flow,
-                                 estimate_from_features, flow_correspondences, image_corners, match_features,
-                                 project_points)
+from ..vision.homography import image_corners, project_points
+from ..vision.links import (FEATURES, FlowFrame, LinkResult, detect_features, estimate_flow, estimate_from_features,
+                            flow_correspondences, match_features)
 from .atomic import write_bytes, write_json
 from .layout import RunLayout
 

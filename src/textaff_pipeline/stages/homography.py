@@ -1,6 +1,6 @@
 """The homography chain: every used frame mapped into F_obs, with hands and held objects
-masked out of the correspondences (vision/homography.py does the math: sparse flow links by
-default, features as the retry and the alternative, `homography.links`)."""
+masked out of the correspondences (vision/chain.py builds the chain from vision/links.py
+links: sparse flow by default, features as the retry and the alternative, `homography.links`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 
 from ..types import ClipError, ClipRef, ClipState
 from ..vision.handobj import moving_boxes
-from ..vision.homography import build_chain, check_config
+from ..vision.chain import build_chain, check_config
 from ..vision.masks import boxes_mask
 from .base import StageContext
 
