@@ -152,7 +152,7 @@ class ClipState:
     tool_box: Box | None = None  # tool interactions: the held tool in F_inter, when detected
     # homography: H_to_obs[k] maps pixels of frames[k] into F_obs, for every k used
     H_to_obs: dict[int, np.ndarray] = field(default_factory=dict)  # k -> (3, 3)
-    hom_links: list[Any] = field(default_factory=list)  # vision.homography.LinkResult of every link tried
+    hom_links: list[Any] = field(default_factory=list)  # vision.links.LinkResult of every link tried
     # contact
     hand_mask: np.ndarray | None = None  # (H, W) bool, the segmented hand (or tool) in F_inter
     contact_mask: np.ndarray | None = None  # (H, W) bool, in F_inter
