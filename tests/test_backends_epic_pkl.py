@@ -1,5 +1,5 @@
 """EPIC-KITCHENS-100 detection pickles: files built here with the real protobuf layout (the
-protobuf runtime serialises them), read back by the project's own wire decoder."""
+protobuf runtime serialises them), read back through the project's safe unpickler and reader."""
 
 from __future__ import annotations
 

@@ -124,6 +124,17 @@ def test_writer_output_reads_back(tmp_path):
     assert [x.name for x in tmp_path.iterdir()] == ["out.jsonl"]  # no temp file left behind
 
 
+def test_a_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
+    p = tmp_path / "out.jsonl"
+    write_jsonl_detections(p, [FrameDetections(frame=1)])
+    before = p.read_bytes()
+    unwritable = FrameDetections(frame=2, objects=(DetObject(Box(0, 0, 1, 1), object()),))  # not JSON
+    with pytest.raises(TypeError):
+        write_jsonl_detections(p, [FrameDetections(frame=1), unwritable])
+    assert p.read_bytes() == before
+    assert [x.name for x in tmp_path.iterdir()] == ["out.jsonl"]
+
+
 def test_load_detections_dispatches_by_format(tmp_path):
     from textaff_pipeline.backends.detections_formats import load_detections
 

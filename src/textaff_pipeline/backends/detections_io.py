@@ -24,6 +24,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+from ..io.atomic import write_text
 from ..types import Box, ClipError, DetObject, FrameDetections, Hand
 
 SIDES = ("left", "right")
@@ -116,23 +117,19 @@ def read_jsonl_detections(path: str | Path) -> dict[int, FrameDetections]:
 
 def write_jsonl_detections(path: str | Path, detections: Iterable[FrameDetections]) -> None:
     """The inverse of read_jsonl_detections (frames in increasing order), written atomically."""
-    path = str(path)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as f:
-        for det in sorted(detections, key=lambda d: d.frame):
-            rec = {
-                "frame": det.frame,
-                "hands": [
-                    {"box": list(h.box.as_array()), "score": h.score, "side": h.side, "state": h.state,
-                     "offset": list(h.offset)}
-                    for h in det.hands
-                ],
-                "objects": [{"box": list(o.box.as_array()), "score": o.score} for o in det.objects],
-            }
-            f.write(json.dumps(rec) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    lines = []
+    for det in sorted(detections, key=lambda d: d.frame):
+        rec = {
+            "frame": det.frame,
+            "hands": [
+                {"box": list(h.box.as_array()), "score": h.score, "side": h.side, "state": h.state,
+                 "offset": list(h.offset)}
+                for h in det.hands
+            ],
+            "objects": [{"box": list(o.box.as_array()), "score": o.score} for o in det.objects],
+        }
+        lines.append(json.dumps(rec) + "\n")
+    write_text(path, "".join(lines))
 
 
 def scale_detections(det: FrameDetections, sx: float, sy: float) -> FrameDetections:

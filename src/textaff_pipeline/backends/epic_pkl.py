@@ -11,12 +11,11 @@ none), apart from the two constructors old pickle protocols (0-2) use to spell b
 guarded to build nothing but bytes. Anything else (e.g. a `__reduce__` calling os.system) is
 refused before it runs, with UnsafeDetectionsFile.
 
-Decoding: a small protobuf wire-format reader for exactly the schema below (varints, fixed32
-floats, length-delimited submessages; unknown fields skipped; repeated singular submessages
-merged, as protobuf does), so reading needs neither the protobuf runtime nor generated _pb2
-modules (whose "Descriptors cannot be created directly" error with newer protobuf is a known
-problem of the upstream library). `epic_message_classes()` builds the same schema with the
-protobuf runtime, for writing test files and cross-checking the reader.
+Decoding: the protobuf runtime parses each message with the schema below, built at run time
+in a private descriptor pool (`epic_message_classes()`), so no generated _pb2 module is needed
+(the upstream library's generated modules fail with newer protobuf: "Descriptors cannot be
+created directly"). Unknown fields are skipped and repeated singular submessages merged, as
+protobuf does; an enum value outside the schema (proto3 keeps it) is refused here.
 
 Schema (package model.detections; proto3), field numbers:
   FloatVector   { float x = 1; float y = 2; }
@@ -33,25 +32,22 @@ Schema (package model.detections; proto3), field numbers:
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import pickle
-import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from ..io.atomic import write_bytes
 from ..types import Box, ClipError, DetObject, FrameDetections, Hand
 
 log = logging.getLogger(__name__)
 
 HAND_STATES = ("none", "self", "other", "portable", "stationary")  # HandState 0..4
 HAND_SIDES = ("left", "right")  # HandSide 0..1
-
-_WT_VARINT, _WT_I64, _WT_LEN, _WT_I32 = 0, 1, 2, 5
-_F32 = struct.Struct("<f")
 
 
 class EpicDetectionsError(ClipError):
@@ -136,83 +132,24 @@ def load_bytes_list(path: str | os.PathLike[str]) -> list[bytes]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Wire-format decoding
+# Decoding (the protobuf runtime)
 
 
-class _WireError(ValueError):
+class _DecodeError(ValueError):
     pass
 
 
-def _read_varint(buf: bytes, pos: int) -> tuple[int, int]:
-    result = 0
-    shift = 0
-    n = len(buf)
-    while True:
-        if pos >= n:
-            raise _WireError("truncated varint")
-        b = buf[pos]
-        pos += 1
-        result |= (b & 0x7F) << shift
-        if not b & 0x80:
-            return result, pos
-        shift += 7
-        if shift >= 70:
-            raise _WireError("varint longer than 10 bytes")
+@lru_cache(maxsize=1)
+def _detections_class() -> type:
+    """The Detections message class, built once per process."""
+    return epic_message_classes()["Detections"]
 
 
-def _fields(buf: bytes) -> Iterator[tuple[int, int, Any]]:
-    """(field number, wire type, value): int for varints, bytes for length-delimited, the raw
-    4 / 8 bytes for fixed32 / fixed64."""
-    pos, n = 0, len(buf)
-    while pos < n:
-        key, pos = _read_varint(buf, pos)
-        num, wt = key >> 3, key & 7
-        if num == 0:
-            raise _WireError("field number 0")
-        if wt == _WT_VARINT:
-            val, pos = _read_varint(buf, pos)
-        elif wt == _WT_I32:
-            if pos + 4 > n:
-                raise _WireError("truncated fixed32")
-            val, pos = buf[pos:pos + 4], pos + 4
-        elif wt == _WT_LEN:
-            ln, pos = _read_varint(buf, pos)
-            if pos + ln > n:
-                raise _WireError("truncated length-delimited field")
-            val, pos = buf[pos:pos + ln], pos + ln
-        elif wt == _WT_I64:
-            if pos + 8 > n:
-                raise _WireError("truncated fixed64")
-            val, pos = buf[pos:pos + 8], pos + 8
-        else:  # groups (3, 4) are not used by proto3 schemas; 6, 7 are invalid
-            raise _WireError(f"unsupported wire type {wt} (field {num})")
-        yield num, wt, val
-
-
-def _expect(num: int, wt: int, want: int, msg: str) -> None:
-    if wt != want:
-        raise _WireError(f"{msg} field {num} has wire type {wt}, expected {want}")
-
-
-def _float(num: int, wt: int, val: Any, msg: str) -> float:
-    _expect(num, wt, _WT_I32, msg)
-    return _F32.unpack(val)[0]
-
-
-def _floats(buf: bytes, count: int, msg: str) -> list[float]:
-    """Message of `count` float fields numbered 1..count (FloatVector, BBox); absent = 0."""
-    out = [0.0] * count
-    for num, wt, val in _fields(buf):
-        if 1 <= num <= count:
-            out[num - 1] = _float(num, wt, val, msg)
-    return out
-
-
-def _enum(num: int, wt: int, val: Any, names: tuple[str, ...], msg: str) -> str:
-    _expect(num, wt, _WT_VARINT, msg)
-    if val >= len(names):
-        raise _WireError(f"{msg} enum field {num} has value {val}, known 0..{len(names) - 1}")
-    return names[val]
+def _enum(value: int, names: tuple[str, ...], what: str) -> str:
+    # proto3 enums are open: the runtime keeps a value outside the schema, the reader refuses it
+    if not 0 <= value < len(names):
+        raise _DecodeError(f"{what} has value {value}, known 0..{len(names) - 1}")
+    return names[value]
 
 
 @dataclass(frozen=True)
@@ -224,67 +161,31 @@ class EpicRecord:
     detections: FrameDetections  # normalised: boxes and offsets in [0, 1] units
 
 
-def _hand(buf: bytes) -> Hand:
-    bbox_parts: list[bytes] = []
-    off_parts: list[bytes] = []
-    score, state, side = 0.0, HAND_STATES[0], HAND_SIDES[0]
-    for num, wt, val in _fields(buf):
-        if num == 1:
-            _expect(num, wt, _WT_LEN, "HandDetection")
-            bbox_parts.append(val)
-        elif num == 2:
-            score = _float(num, wt, val, "HandDetection")
-        elif num == 3:
-            state = _enum(num, wt, val, HAND_STATES, "HandDetection.state")
-        elif num == 4:
-            _expect(num, wt, _WT_LEN, "HandDetection")
-            off_parts.append(val)
-        elif num == 5:
-            side = _enum(num, wt, val, HAND_SIDES, "HandDetection.side")
-    left, top, right, bottom = _floats(b"".join(bbox_parts), 4, "BBox")
-    ox, oy = _floats(b"".join(off_parts), 2, "FloatVector")
-    return Hand(Box(left, top, right, bottom), score, side, state, (ox, oy))
+def _hand(h: Any) -> Hand:
+    b, off = h.bbox, h.object_offset
+    return Hand(Box(b.left, b.top, b.right, b.bottom), h.score, _enum(h.side, HAND_SIDES, "HandDetection.side"),
+                _enum(h.state, HAND_STATES, "HandDetection.state"), (off.x, off.y))
 
 
-def _object(buf: bytes) -> DetObject:
-    bbox_parts: list[bytes] = []
-    score = 0.0
-    for num, wt, val in _fields(buf):
-        if num == 1:
-            _expect(num, wt, _WT_LEN, "ObjectDetection")
-            bbox_parts.append(val)
-        elif num == 2:
-            score = _float(num, wt, val, "ObjectDetection")
-    left, top, right, bottom = _floats(b"".join(bbox_parts), 4, "BBox")
-    return DetObject(Box(left, top, right, bottom), score)
+def _object(o: Any) -> DetObject:
+    b = o.bbox
+    return DetObject(Box(b.left, b.top, b.right, b.bottom), o.score)
 
 
 def decode_detections(data: bytes, frame: int | None = None) -> EpicRecord:
     """Decode one serialized Detections message. `frame` (default: the stored frame_number)
     becomes FrameDetections.frame. Raises ValueError on malformed bytes."""
-    video_id, frame_number = "", 0
-    hands: list[Hand] = []
-    objects: list[DetObject] = []
-    for num, wt, val in _fields(data):
-        if num == 1:
-            _expect(num, wt, _WT_LEN, "Detections")
-            try:
-                video_id = val.decode("utf-8")
-            except UnicodeDecodeError:
-                raise _WireError("Detections.video_id is not UTF-8") from None
-        elif num == 2:
-            _expect(num, wt, _WT_VARINT, "Detections")
-            frame_number = val - (1 << 64) if val >= (1 << 63) else val  # int32 negatives: 10-byte varints
-            frame_number = ((frame_number + (1 << 31)) % (1 << 32)) - (1 << 31)
-        elif num == 3:
-            _expect(num, wt, _WT_LEN, "Detections")
-            hands.append(_hand(val))
-        elif num == 4:
-            _expect(num, wt, _WT_LEN, "Detections")
-            objects.append(_object(val))
-    det = FrameDetections(frame=frame_number if frame is None else frame, hands=tuple(hands),
-                          objects=tuple(objects))
-    return EpicRecord(video_id, frame_number, det)
+    from google.protobuf.message import DecodeError
+
+    msg = _detections_class()()
+    try:
+        msg.ParseFromString(data)
+    except DecodeError as e:
+        raise _DecodeError(f"{e} (truncated, or not a Detections message)") from None
+    det = FrameDetections(frame=msg.frame_number if frame is None else frame,
+                          hands=tuple(_hand(h) for h in msg.hands),
+                          objects=tuple(_object(o) for o in msg.objects))
+    return EpicRecord(msg.video_id, msg.frame_number, det)
 
 
 def scale_normalised(det: FrameDetections, width: float, height: float) -> FrameDetections:
@@ -326,7 +227,7 @@ class EpicDetections(Mapping[int, FrameDetections]):
             raise KeyError(frame)
         try:
             rec = decode_detections(self._blobs[frame - 1], frame=frame)
-        except _WireError as e:
+        except _DecodeError as e:
             raise EpicDetectionsError(f"{self.path}: entry {frame - 1} (frame {frame}) is not a valid "
                                       f"Detections message: {e}") from None
         if rec.frame_number not in (0, frame):
@@ -348,7 +249,7 @@ def load_epic_detections(path: str | os.PathLike[str], width: float, height: flo
 
 
 # ---------------------------------------------------------------------------------------------
-# The same schema for the protobuf runtime (writing files, cross-checking the reader)
+# The schema for the protobuf runtime (reading, and writing test files)
 
 
 def epic_file_descriptor() -> Any:
@@ -410,12 +311,4 @@ def epic_message_classes() -> dict[str, type]:
 
 def write_epic_pickle(path: str | os.PathLike[str], messages: list[bytes], protocol: int = 4) -> None:
     """Write serialized Detections messages as an EPIC detections pickle (atomically)."""
-    p = Path(path)
-    tmp = p.with_name(f"{p.name}.tmp-{os.getpid()}")
-    buf = io.BytesIO()
-    pickle.dump(list(messages), buf, protocol=protocol)
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, p)
+    write_bytes(Path(path), pickle.dumps(list(messages), protocol=protocol))
