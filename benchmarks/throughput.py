@@ -480,6 +480,40 @@ def section_real(args, out: Path) -> None:
         print("| " + " | ".join(cells + [f"**{r.total():.3f}**"]) + " |")
     files = sorted((REAL_SALT / "frames" / "P01_01_salt").glob("*.jpg"))
     frames = [cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB) for f in files]
+    # the default sampling of a 2 s action: the salt frames played forward and back (3.3 s),
+    # each shown 3 times (30 fps), t_obs 0, t_inter 2.0, every setting at its default; the
+    # labels mean nothing here, the frames the hand model sees are a real hand's
+    root = out / "salt-pingpong-30fps"
+    (root / "videos").mkdir(parents=True, exist_ok=True)
+    seq = (frames + frames[-2:0:-1] + frames + frames[-2:0:-1])[:33]
+    with av.open(str(root / "videos" / "salt_pp.mp4"), "w") as c:
+        st = c.add_stream("libx264", rate=30)
+        st.width, st.height, st.pix_fmt = 456, 256, "yuv420p"
+        for f in seq:
+            for _ in range(3):
+                for pkt in st.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")):
+                    c.mux(pkt)
+        for pkt in st.encode():
+            c.mux(pkt)
+    (root / "annotations.csv").write_text("clip_id,video_id,narration,t_obs,t_inter\n"
+                                          "salt_pp,salt_pp,take salt,0.0,2.0\n")
+    print("\n### A 2 s action at the default sampling (5 fps span + 15 fps window: 26 frames; "
+          "hand model on F_inter, 6 frames before it and every frame >= 0.1 s apart after)\n")
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for name, extra in (("hands image x1.5 (default)", {}),
+                        ("hands, every frame (hand_pre_frames=-1, hand_min_dt=0)",
+                         {"detect.hand_pre_frames": -1, "detect.hand_min_dt": 0.0})):
+        r = run_recipe(name, extra, root, "456x256", args.repeats, None, {})
+        ok = [t for t in r.per_clip if t.ok]
+        if ok:
+            cells = [name, f"{len(ok)}/{len(r.per_clip)}"] + [f"{r.stage_mean(s):.4f}" for s in CPU_STAGES]
+            print("| " + " | ".join(cells + [f"**{r.total():.3f}**"]) + " |")
+        else:  # the stages it ran, up to the failure
+            t = r.per_clip[0]
+            cells = [name, "0/1"] + [f"{t.cpu[s]:.4f}" if s in t.cpu else "-" for s in CPU_STAGES]
+            print("| " + " | ".join(cells + [f"({sum(t.cpu.get(s, 0.0) for s in CPU_STAGES):.3f} "
+                                             f"until it failed: {t.error})"]) + " |")
     print("\n| hand model alone | CPU ms / frame | CPU s / clip of 26 frames |\n|---|---|---|")
     for name, opts in (("image x1.5 lite (default)", dict(mode="image", upscale=1.5)),
                        ("video x1.5 lite", dict(mode="video", upscale=1.5)),
