@@ -11,6 +11,10 @@ Backends (config `detect.backend`):
   on the clip's sampled frames;
 - "auto": "file" when the source has a detections file for the video, else "hands" when the
   hand model is installed, else "offline".
+
+Where the source carries its annotators' boxes (Ego4D FHO critical frames), they replace the
+backend's detections on those frames, after the backend's are checked against them
+(vision/annotated_boxes.py); `detect_source` then reads "<backend>+annotated".
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from ..backends.detections_io import detections_for_frames, detections_for_times
 from ..backends.available import raw_video_detector
 from ..backends.registry import BackendUnavailable, UnknownBackend, create_from_config
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
+from ..vision import annotated_boxes
 from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
@@ -106,6 +111,8 @@ class DetectStage:
                 raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "
                                 f"of detections for {len(state.frames)} frames")
             state.detections = dets
+        if annotated_boxes.apply(state, self.cfg.hand_threshold, self.cfg.object_threshold):
+            backend += "+annotated"
         pair = interacting_pair(state.detections[state.i_inter], self.cfg.hand_threshold,
                                 self.cfg.object_threshold, require_touch=state.interaction != "tool")
         if pair is None or pair.obj is None:
