@@ -66,6 +66,8 @@ homography:
   max_area_change: 4.0
   min_inlier_spread: 0.02
   refine_border_px: 4
+  refine_min_spread: 0.25
+  refine_max_move: 0.02
   polish_iters: 2
   track_direct: true
   sift_contrast: 0.02

@@ -135,12 +135,10 @@ def test_p28_broken_refinement_keeps_the_chain_and_says_so(p28):
         assert err <= P28_CHAIN_FRACTION * moved, (k, err, moved)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known: a direct refinement that passes the link health checks replaces the chain even when it "
-    "is worse on the background: P28_101 with F_inter 0.5 s after F_obs, the features retry "
-    "(30 inliers over 9 % of the image) moves the corners 54 px from the chain and the background "
-    "residual goes from ~6 px (chain) to ~21 px (refined)"))
 def test_p28_refinement_is_no_worse_than_the_chain():
+    # F_inter 0.5 s after F_obs: the features retry passes the link health checks on 30 inliers
+    # over 9 % of the image and moves the corners 54 px from the chain (background residual
+    # ~21 px against the chain's ~6 px); the refinement is refused and the chain kept
     clip = dataclasses.replace(p28_clip(), i_inter=5)
     ch = clip.chain()
     chained = compose([lk.H for lk in ch.links if lk.kind == "chain" and lk.pos_b <= 5])

@@ -101,6 +101,8 @@ class HomographyConfig:
     max_area_change: float = 4.0  # a link may scale the image area by at most this (or 1/this)
     min_inlier_spread: float = 0.02  # inliers' convex hull must cover this share of the image
     refine_border_px: int = 4  # features this close to the warped image's edge are not used
+    refine_min_spread: float = 0.25  # a refinement on inliers covering less of the image than this ...
+    refine_max_move: float = 0.02  # ... may move F_inter's corners at most this fraction of the diagonal from the chain
     polish_iters: int = 2  # least-squares refits on the inliers after the robust estimate
     track_direct: bool = True  # also match each tracking frame to F_inter directly (no drift)
     sift_contrast: float = 0.02  # SIFT contrastThreshold (OpenCV's default 0.04 finds fewer)
@@ -278,6 +280,8 @@ LIMITS: dict[str, Limit] = {
     "homography.max_area_change": Limit(ge=1),
     "homography.min_inlier_spread": _UNIT,
     "homography.refine_border_px": _NONNEG,
+    "homography.refine_min_spread": _UNIT,
+    "homography.refine_max_move": _NONNEG,
     "homography.polish_iters": Limit(ge=0, le=100),
     "homography.sift_contrast": _POSITIVE,
     "homography.flow_corners": Limit(ge=4, le=100_000),

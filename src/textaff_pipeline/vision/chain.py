@@ -18,8 +18,10 @@ is handled by `HomographyConfig.policy`:
 The direct refinement (`refine_direct`): the chained H_inter->obs is refined once, at full
 resolution, by matching F_inter, warped into F_obs by the chain (a flow refinement is seeded by
 it), against F_obs itself and composing the residual. An unhealthy refinement leaves the
-chain's estimate in place (ChainResult.refined = False). The chain only has to bring F_inter
-within reach of that one match, which is why it may run on smaller images and fewer frames.
+chain's estimate in place (ChainResult.refined = False), and so does a healthy one that moves
+F_inter's corners far from the chain (`refine_max_move`) on inliers covering little of the image
+(`refine_min_spread`). The chain only has to bring F_inter within reach of that one match, which
+is why it may run on smaller images and fewer frames.
 
 The tracking window, at full resolution:
 - links "flow" with `track_direct`: each frame is linked to F_inter itself (no drift along
@@ -45,7 +47,7 @@ import cv2
 import numpy as np
 
 from ..config import ConfigError, HomographyConfig
-from .homography import compose, level_scale
+from .homography import compose, corner_error, level_scale
 from .links import (
     FlowFrame,
     FrameFeatures,
@@ -223,10 +225,30 @@ def _walk(
     return _Walk(H, None, [])
 
 
+def _check_against_chain(lk: LinkResult, H_chain: np.ndarray, shape: tuple[int, int], cfg: HomographyConfig
+                         ) -> LinkResult:
+    """A healthy refinement is still refused (ok False, with the reason) when its inliers cover
+    less than `refine_min_spread` of the image while it moves F_inter's image corners more than
+    `refine_max_move` of the diagonal from the chain's estimate: a few inliers in one region fit
+    that region, and the correction they extrapolate to the rest of the image is not evidence
+    against a chain whose links each spread over the whole of it."""
+    if not lk.ok or lk.H is None or lk.inlier_spread >= cfg.refine_min_spread:
+        return lk
+    moved = corner_error(compose([lk.H, H_chain]), H_chain, shape)
+    limit = cfg.refine_max_move * float(np.hypot(*shape))
+    if moved > limit:
+        lk.ok = False
+        lk.reason = (f"moves the corners {moved:.1f} px from the chain (> {limit:.1f}) on inliers covering "
+                     f"{lk.inlier_spread:.3f} of the image (< {cfg.refine_min_spread:g})")
+    return lk
+
+
 def _refine(linker: _Linker, i_obs: int, i_inter: int, H_chain: np.ndarray, cfg: HomographyConfig) -> LinkResult:
     """Match F_inter warped into F_obs by the chain against F_obs, at full resolution, with
     `cfg.refine` (a broken flow refinement is retried with features when cfg.flow_fallback);
-    the link's H is the refined H_inter->obs (residual composed with the chain) when ok."""
+    the link's H is the refined H_inter->obs (residual composed with the chain) when ok. An
+    attempt that disagrees with the chain on too little support counts as broken
+    (_check_against_chain)."""
     fr = linker.frames
     gray_inter, mask_inter = fr.image(i_inter)
     h, w = gray_inter.shape
@@ -241,6 +263,7 @@ def _refine(linker: _Linker, i_obs: int, i_inter: int, H_chain: np.ndarray, cfg:
         # seeded by the chain: only its residual is left to find
         lk = estimate_flow(fr.flow(i_obs), FlowFrame(warped, valid), cfg, np.eye(3))
         lk.pos_a, lk.pos_b, lk.kind = i_obs, i_inter, "refine"
+        lk = _check_against_chain(lk, H_chain, (h, w), cfg)
         if not lk.ok and cfg.flow_fallback:  # the broken attempt stays on the record
             log.debug("flow refinement broken (%s); retrying with features", lk.reason)
             linker.links.append(lk)
@@ -248,6 +271,7 @@ def _refine(linker: _Linker, i_obs: int, i_inter: int, H_chain: np.ndarray, cfg:
     if lk is None:
         lk = estimate_from_features(fr.features(i_obs), detect_features(warped, valid, cfg), cfg)
         lk.pos_a, lk.pos_b, lk.kind = i_obs, i_inter, "refine"
+        lk = _check_against_chain(lk, H_chain, (h, w), cfg)
     if lk.ok and lk.H is not None:
         lk.H = compose([lk.H, H_chain])
     return lk
