@@ -25,7 +25,8 @@ from textaff_pipeline.stages.classify import ClassifyStage, build_classifier, cl
 from textaff_pipeline.types import ClipError, ClipRef, ClipState
 
 DATA = Path(__file__).parent / "data" / "narrations_labelled.csv"
-EPIC_VAL = Path("/work/shared/reference/epic-kitchens-100/EPIC_100_validation.csv")
+# the real EPIC-100 validation rows of the labelled EPIC narrations and their two predecessors
+EPIC_VAL = Path(__file__).parent / "data" / "epic" / "EPIC_100_validation_context.csv"
 
 
 def one(narration: str, context: tuple[str, ...] = (), **kw) -> Classification:
@@ -189,8 +190,6 @@ def test_labelled_set_is_well_formed(labelled):
 
 
 def test_epic_rows_are_real_validation_narrations_with_their_context(labelled):
-    if not EPIC_VAL.is_file():
-        pytest.skip("EPIC-KITCHENS-100 reference annotations not available")
     val = pd.read_csv(EPIC_VAL)
     val["n"] = val.narration_id.str.rsplit("_", n=1).str[1].astype(int)
     val = val.sort_values(["video_id", "start_frame", "n"])

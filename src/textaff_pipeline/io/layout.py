@@ -1,4 +1,4 @@
-"""Every path of a run folder, in one place (the run-folder contract of DESIGN.md)."""
+"""Every path of a run folder, in one place (the run-folder contract: docs/architecture.md)."""
 
 from __future__ import annotations
 

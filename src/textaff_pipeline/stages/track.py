@@ -3,7 +3,7 @@ F_obs with the homography chain.
 
 Points are tracked on the manipulated object (its box in F_inter: the object moves rigidly
 with the hand), and the contact point's own motion is recovered by a per-frame similarity fit
-applied to the contact centroid (docs/architecture.md: the median of tracked features drifts
+applied to the contact centroid (docs/architecture.md, "Facts we measured": the median of tracked features drifts
 under rotation). Backends (`track.backend`, backends/tracker.py): "lk" (offline pyramidal
 Lucas-Kanade with a forward-backward check) or "cotracker" (a local CoTracker checkpoint).
 

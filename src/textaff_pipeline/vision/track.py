@@ -10,7 +10,8 @@
   tracked again, so LK only sees the small remainder (~0.1 px). Near-pure shifts are left to
   plain LK, which is unbiased for them.
 - contact_point_motion: the tracked features sit on the object around the contact point but
-  their median drifts from the contact point's path when the object turns (DESIGN.md). The
+  their median drifts from the contact point's path when the object turns (docs/architecture.md,
+  "Facts we measured"). The
   contact point's own motion is recovered instead by a robust similarity fit per frame (frame-0
   positions -> frame-t positions of the features still visible) applied to the anchor.
 """
