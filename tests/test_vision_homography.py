@@ -464,3 +464,24 @@ def test_long_observation_spans_are_sampled_to_the_cap():
     np.testing.assert_allclose(np.diff(times[i_inter:]), 1.0 / 15.0, atol=1e-9)  # window untouched
     uncapped = clip_times(1.0, 9.0, dataclasses.replace(cfg, max_obs_frames=0))
     assert uncapped[2] == 40
+
+
+@pytest.mark.parametrize("spread,shift_px,kept", [
+    (0.10, 20.0, False),  # little support, a large correction: refused
+    (0.10, 2.0, True),  # little support, a small correction: kept
+    (0.50, 20.0, True),  # wide support: the correction is evidence, kept
+])
+def test_refinement_far_from_the_chain_on_little_support_is_refused(spread, shift_px, kept):
+    shape = (H, W)
+    H_chain = np.array([[1.0, 0.01, 5.0], [-0.01, 1.0, -3.0], [0.0, 0.0, 1.0]])
+    residual = np.array([[1.0, 0.0, shift_px], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # moves every corner shift_px
+
+    def healthy():
+        return hl.LinkResult(residual, 200, 150, 150, 120, 0.3, True, None, inlier_spread=spread, kind="refine")
+
+    out = hc._check_against_chain(healthy(), H_chain, shape, CFG)
+    assert out.ok is kept and (out.reason is None) is kept
+    if not kept:
+        assert "from the chain" in out.reason
+    off = hc._check_against_chain(healthy(), H_chain, shape, dataclasses.replace(CFG, refine_min_spread=0.0))
+    assert off.ok  # with the check off every healthy refinement is kept
