@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -200,6 +201,7 @@ def test_cancelled_array_build_returns_with_the_units_pending(slurm_cluster, hoo
     assert len(lines) == 1, stderr
     assert f"{len(pending)} unit(s) stay pending" in lines[0] and "left the queue" in lines[0]
     assert "Bypassing sacct" not in stderr  # sacct is not asked
+    assert re.search(r"tasks \d+ pending / \d+ running / \d+ finished; clips \d+ done", stderr), stderr  # progress
     assert f"textaff launch {run} --executor-config {cluster_yaml}" in lines[0]
     print(f"cancelled array: the build returned {took:.0f} s after scancel, {len(pending)} unit(s) pending")
 

@@ -64,3 +64,38 @@ def test_wait_returns_when_the_queue_no_longer_lists_the_tasks(tmp_path, monkeyp
     assert results == []
     assert set(problems) == {"00000", "00001"}
     assert all(p.startswith("died: Slurm task 7_") and "left the queue (not listed)" in p for p in problems.values())
+
+
+def test_progress_view_prints_a_status_line_a_minute_when_not_a_terminal(capsys, monkeypatch):
+    from textaff_pipeline.commands import progress
+    from textaff_pipeline.executors.waiting import WaitStatus
+
+    clock = [1000.0]
+    monkeypatch.setattr(progress.time, "monotonic", lambda: clock[0])
+    view = progress.ProgressView(total=10)  # stderr is captured here: no terminal, no bar
+    view.status(WaitStatus(3, 1, 0, 2, 0))
+    clock[0] += 30
+    view.status(WaitStatus(2, 2, 0, 4, 1))  # within the minute: no line
+    clock[0] += 31
+    view.status(WaitStatus(0, 1, 3, 9, 1))
+    view.close()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2
+    assert lines[0].endswith("tasks 3 pending / 1 running / 0 finished; clips 2 done (0 failed) of 10")
+    assert lines[1].endswith("tasks 0 pending / 1 running / 3 finished; clips 9 done (1 failed) of 10")
+
+
+def test_clip_ticker_moves_with_the_heartbeats(tmp_path):
+    import json
+
+    from textaff_pipeline.executors.waiting import ClipTicker
+
+    (tmp_path / "progress").mkdir()
+    ticks = []
+    ticker = ClipTicker(tmp_path, lambda cid, ok: ticks.append(ok))
+    doc = {"unit": "00003", "executor": "slurm", "host": "n1", "pid": 1, "job_id": "5_3", "started_at": 0.0,
+           "updated_at": 1.0, "clips_done": 2, "clips_failed": 1, "pass_name": "all"}
+    (tmp_path / "progress" / "00003.json").write_text(json.dumps(doc))
+    ticker.from_heartbeats(["00003"])
+    ticker.from_heartbeats(["00003"])  # the same heartbeat again: nothing new
+    assert len(ticks) == 2 and ticker.clips_done == 2 and ticker.clips_failed == 1
