@@ -1,7 +1,7 @@
 """All drawing of the pipeline's intermediate results: numpy / OpenCV in, (H, W, 3) uint8 RGB out.
 
 Pure functions, no I/O and no pipeline state: io/debug.py decides what to draw for a clip and
-report.py draws the thumbnails, both through these. Coordinates are pixels of the image drawn
+report/thumbs.py draws the thumbnails, both through these. Coordinates are pixels of the image drawn
 on (x right, y down, pixel centres at integers); markers are drawn at sub-pixel positions
 (OpenCV's fixed-point `shift`) without anti-aliasing, so each one is a solid patch of its exact
 palette colour centred on the point it marks.

@@ -1,6 +1,6 @@
 """When a tuple's label is doubtful: one rule set, applied when the row is written (its marks go
 into the row's `flags` as `doubt:<rule>`, so they can be filtered from the data) and read back by
-the report (report.py shows the same marks, in words).
+the report (report/figures.py shows the same marks, in words).
 
     rows = read_tuples(run)                     # keep only the rows no rule doubts:
     ok = [r for r in rows.to_pylist() if not any(f.startswith("doubt:") for f in r["flags"])]

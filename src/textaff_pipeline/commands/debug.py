@@ -1,5 +1,5 @@
 """`textaff report RUN` and `textaff inspect RUN CLIP_ID` (flags -> calls; the work is in
-report.py, inspect_clip.py and io/debug.py)."""
+report/, inspect_clip.py and io/debug.py)."""
 
 from __future__ import annotations
 
