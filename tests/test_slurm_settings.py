@@ -179,6 +179,25 @@ def test_executor_settings_load_and_stay_out_of_the_config_hash(tmp_path):
     assert not {"executor", "slurm", "ray", "workers"} & set(cfg.to_dict())
 
 
+def test_executor_settings_are_read_as_the_run_config_is(tmp_path):
+    # one loader (io/yaml_tree.py) for both: one line naming the setting, or the file with line and column
+    p = tmp_path / "cluster.yaml"
+    p.write_text("executor:\n  kind: slurm\n  slurm: {partition: gpu\n")
+    with pytest.raises(ExecutorConfigError) as e:
+        load_executor_config(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}, line ") and ", column " in msg and "\n" not in msg
+    p.write_text("executor:\n  slurm: 3\n")
+    with pytest.raises(ExecutorConfigError, match="executor setting slurm must be a mapping"):
+        load_executor_config(p)
+    with pytest.raises(ExecutorConfigError, match="executor config not found"):
+        load_executor_config(tmp_path / "missing.yaml")
+    with pytest.raises(ExecutorConfigError, match="not a dotted name"):
+        load_executor_config(None, {"slurm..partition": "gpu"})
+    p.write_text("kind: ray\nray: {num_cpus: 2}\n")  # the same without the `executor:` key
+    assert (load_executor_config(p).kind, load_executor_config(p).ray.num_cpus) == ("ray", 2)
+
+
 # ---- packing by cost ----------------------------------------------------------------------------
 
 def _refs(spans: list[float]) -> list[ClipRef]:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import yaml
+from .io.yaml_tree import Words, build_tree, load_tree
 
 
 @dataclass(frozen=True)
@@ -377,26 +377,6 @@ def _check_value(key: str, tp: Any, value: Any) -> None:
         raise ConfigError(f"{key}={value!r}: {why}")
 
 
-def _build(cls: type, data: dict[str, Any], where: str, check: bool = False) -> Any:
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    hints = typing.get_type_hints(cls) if check else {}
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in fields:
-            raise ConfigError(f"unknown config key '{where}{key}'; known: {sorted(fields)}")
-        f = fields[key]
-        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
-        if sub is not None and dataclasses.is_dataclass(sub):
-            if not isinstance(value, dict):
-                raise ConfigError(f"config key {where}{key} must be a mapping, got {value!r}")
-            kwargs[key] = _build(sub, value, f"{where}{key}.", check)
-        else:
-            if check:
-                _check_value(f"{where}{key}", hints[key], value)
-            kwargs[key] = value
-    return cls(**kwargs)
-
-
 def validate_config(cfg: RunConfig) -> RunConfig:
     """ConfigError (one line naming the key) for a value no stage can use: types, ranges and
     choices (LIMITS), backend names (the registries), homography's OpenCV options."""
@@ -415,48 +395,17 @@ def validate_config(cfg: RunConfig) -> RunConfig:
     return cfg
 
 
-def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
-    parts = dotted.split(".")
-    if not all(parts):
-        raise ConfigError(f"config key {dotted!r} is not a dotted name like frames.fps")
-    node = tree
-    for i, p in enumerate(parts[:-1]):
-        node = node.setdefault(p, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"config key {'.'.join(parts[:i + 1])} must be a mapping, got {node!r}")
-    node[parts[-1]] = value
-
-
-def _read_yaml(p: Path) -> Any:
-    try:
-        return yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        what = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise ConfigError(f"{p}{where}: not valid YAML ({what})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read it ({e})") from None
+_WORDS = Words(error=ConfigError, key="config key", file="config file", example="frames.fps")
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
     """Read a YAML preset (or the defaults) and apply dotted overrides like
     {"homography.feature": "orb"}. Unknown keys, a value of the wrong type, out of range or not
-    among the choices, and malformed YAML are ConfigErrors (one line), not silently used."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file not found: {p}")
-        loaded = _read_yaml(p) or {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{p}: top level must be a mapping")
-        data = loaded
-    for k, v in (overrides or {}).items():
-        _set_dotted(data, k, v)
-    return validate_config(_build(RunConfig, data, "", check=True))
+    among the choices, and malformed YAML are ConfigErrors (one line), not silently used
+    (the reading is io/yaml_tree.py's, shared with the executor settings)."""
+    return validate_config(load_tree(RunConfig, path, overrides, _WORDS, check=_check_value))
 
 
 def config_from_dict(data: dict[str, Any]) -> RunConfig:
     """The config stored in a run folder, as it was written (load_config checked it then)."""
-    return _build(RunConfig, data, "")
+    return build_tree(RunConfig, data, _WORDS)

@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Protocol, Sequence, runtime_checkable
 
 import pyarrow.parquet as pq
-import yaml
 
 from ..io.atomic import write_json
 from ..io.layout import RunLayout
+from ..io.yaml_tree import Words, load_tree
 # planned in passes.py; MODEL_STAGES, Pass, plan_passes and stage_resources are re-exported for callers of this module
 from ..passes import (ALL, CPU, MODEL_STAGES, Pass, Resources, check_pass_name, pass_done,  # noqa: F401
                       pass_resources, plan_passes, saved_errors_path, saved_state_path, stage_resources)
@@ -404,45 +404,16 @@ class ExecutorConfig:
         return dataclasses.asdict(self)
 
 
-def _settings(cls: type, data: dict[str, Any], where: str) -> Any:
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    kwargs: dict[str, Any] = {}
-    for key, value in (data or {}).items():
-        if key not in fields:
-            raise ExecutorConfigError(f"unknown executor setting '{where}{key}'; known: {sorted(fields)}")
-        f = fields[key]
-        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
-        if sub is not None and dataclasses.is_dataclass(sub):
-            if not isinstance(value, dict):
-                raise ExecutorConfigError(f"executor setting {where}{key} must be a mapping")
-            kwargs[key] = _settings(sub, value, f"{where}{key}.")
-        elif isinstance(f.default, tuple) and isinstance(value, list):
-            kwargs[key] = tuple(value)
-        else:
-            kwargs[key] = value
-    return cls(**kwargs)
+_WORDS = Words(error=ExecutorConfigError, key="executor setting", file="executor config",
+               example="slurm.partition")
 
 
 def load_executor_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None
                          ) -> ExecutorConfig:
     """Executor settings from a YAML file (top level: kind, retries, local, slurm, ray — or the
-    same under an `executor:` key) and dotted overrides like {"slurm.partition": "gpu"}."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ExecutorConfigError(f"executor config not found: {p}")
-        loaded = yaml.safe_load(p.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ExecutorConfigError(f"{p}: top level must be a mapping")
-        data = loaded.get("executor", loaded)
-    for dotted, value in (overrides or {}).items():
-        node = data
-        parts = dotted.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return _settings(ExecutorConfig, data, "")
+    same under an `executor:` key) and dotted overrides like {"slurm.partition": "gpu"}; read as
+    the run's config is (io/yaml_tree.py), errors one line naming the setting or file:line."""
+    return load_tree(ExecutorConfig, path, overrides, _WORDS, section="executor")
 
 
 # ---- registry ------------------------------------------------------------------------------------
