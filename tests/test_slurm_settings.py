@@ -198,6 +198,20 @@ def test_executor_settings_are_read_as_the_run_config_is(tmp_path):
     assert (load_executor_config(p).kind, load_executor_config(p).ray.num_cpus) == ("ray", 2)
 
 
+@pytest.mark.parametrize("exec_set", ["slurm.partitoin=gpu", "slurm.partition"])
+def test_build_with_a_bad_exec_set_exits_2_and_writes_nothing(tmp_path, exec_set):
+    from typer.testing import CliRunner
+
+    from textaff_pipeline.cli import app
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["build", str(SAMPLES), "--out", str(out), "--limit", "1", "--exec-set", exec_set])
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: "), res.output
+    assert "partitoin" in lines[0] or "--exec-set expects key=value" in lines[0], res.output
+    assert not out.exists()
+
+
 # ---- packing by cost ----------------------------------------------------------------------------
 
 def _refs(spans: list[float]) -> list[ClipRef]:

@@ -1,5 +1,6 @@
 """`textaff launch`: run the pending units of an existing run folder with any executor (local,
-slurm, ray) — flags -> calls. `textaff build --executor ...` creates the folder and does the same."""
+slurm, ray) — flags -> calls; the launch itself is launcher.py's, shared with `build` (which
+creates the folder first) and `retry-failed`."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ from typing import Optional
 import typer
 
 from .common import fail as _fail
-from .common import parse_sets, refuse_unreadable, setup_logging
-from .interrupt import stop_on_interrupt
-from .progress import echo_problems, progress_view, rerun_hint
+from .common import refuse_unreadable, setup_logging
+from .launcher import choose_executor, exit_on_problems, launch_units
+from .progress import echo_problems
 
 
 def register(app: typer.Typer) -> None:
@@ -38,7 +39,6 @@ def register(app: typer.Typer) -> None:
         """Run the units the run folder lists as pending (or a retry pass) with an executor.
         Executor settings never enter the run's config: any executor writes the same rows."""
         setup_logging(verbose)
-        from ..executors.base import ExecutorConfigError, create_executor, load_executor_config, run_with_retries
         from ..io.integrity import RunFileError
         from ..io.layout import RunLayout
         from ..passes import PassError, check_pass_name, describe_pass, pending_for
@@ -48,17 +48,12 @@ def register(app: typer.Typer) -> None:
         layout = RunLayout(run)
         if not layout.manifest.is_file():
             _fail(f"{run} is not a run folder (no manifest.parquet); create it with `textaff build`")
-        overrides = parse_sets(exec_set, "--exec-set")
-        if executor is not None:
-            overrides["kind"] = executor
-        if retries is not None:
-            overrides["retries"] = retries
         try:
             check_pass_name(pass_)
-            ecfg = load_executor_config(executor_config, overrides)
-            ex = create_executor(ecfg)
-        except (ExecutorConfigError, PassError, RuntimeError) as e:
+        except PassError as e:
             _fail(str(e))
+        chosen = choose_executor(executor, executor_config, exec_set, retries)
+        ex, ecfg = chosen.executor, chosen.config
         cfg, chash = load_run_config(layout)
         if retry_failed and not dry_run and pass_ in ("all", "cpu"):
             try:
@@ -79,10 +74,8 @@ def register(app: typer.Typer) -> None:
         if not units:
             typer.echo("nothing pending" + ("" if pass_ == "all" else f" ({describe_pass(cfg, pass_)})"))
             return
-        with stop_on_interrupt(layout, chash), progress_view(st.clips_pending, verbose) as view:
-            results, problems = run_with_retries(ex, layout.root, units, on_clip=view.clip, retries=ecfg.retries,
-                                                 pass_name=pass_, on_status=view.status)
-        st = run_status(layout, chash)
+        outcome = launch_units(chosen, layout, chash, units, pass_, progress_total=st.clips_pending, verbose=verbose)
+        results, problems, st = outcome.results, outcome.problems, outcome.status
         doc = {"executor": ecfg.kind, "pass": pass_, "units_run": len(units), "units_done": len(results),
                "units_pending_gpu": st.units_pending_gpu, "problems": problems,
                "clips": {"total": st.clips_total, "ok": st.clips_ok, "failed": st.clips_failed,
@@ -92,6 +85,5 @@ def register(app: typer.Typer) -> None:
         else:
             typer.echo(f"{ecfg.kind}: {len(results)}/{len(units)} unit(s) finished; now {st.clips_ok} ok, "
                        f"{st.clips_failed} failed, {st.clips_pending} pending of {st.clips_total}")
-            echo_problems(problems, next_step=rerun_hint(layout.root, executor_config, ecfg.kind, retry_failed))
-        if problems:
-            raise typer.Exit(1)
+            echo_problems(problems, next_step=chosen.rerun_hint(layout.root, retry_failed))
+        exit_on_problems(outcome)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any, NoReturn, Optional
+from typing import Any, Mapping, NoReturn, Optional
 
 import typer
 import yaml
@@ -49,12 +49,13 @@ def setup_logging(verbose: bool) -> None:
     root.setLevel(logging.INFO)
 
 
-def config_or_fail(config: Optional[Path], sets: list[str]) -> Any:
-    """The RunConfig of a YAML preset (or the defaults) with `--set` overrides; exit 2 on a bad one."""
+def config_or_fail(config: Optional[Path], sets: list[str], extra: Optional[Mapping[str, Any]] = None) -> Any:
+    """The RunConfig of a YAML preset (or the defaults) with `--set` overrides, then `extra` ones
+    (a command's own flags, e.g. --shard-size); exit 2 on a bad one."""
     from ..config import ConfigError, load_config
 
     try:
-        return load_config(config, parse_sets(sets))
+        return load_config(config, {**parse_sets(sets), **(extra or {})})
     except ConfigError as e:
         fail(str(e))
 

@@ -1,0 +1,42 @@
+"""`textaff classify ROOT --out OUT`: the interaction classification alone over a source, whose
+answer cache a later `textaff build --out OUT` reuses (flags -> calls; the work is
+stages/classify.classify_refs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import config_or_fail, setup_logging, source_clips_or_fail
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def classify(
+        root: Path = typer.Argument(..., help="Dataset root."),
+        source: str = typer.Option("local", "--source", "-s"),
+        out: Path = typer.Option(..., "--out", "-o", help="Run folder whose cache a later build reuses."),
+        config: Optional[Path] = typer.Option(None, "--config", "-c"),
+        set_: list[str] = typer.Option([], "--set", help="Config override key=value, repeatable."),
+        limit: Optional[int] = typer.Option(None, "--limit"),
+        split: Optional[str] = typer.Option(None, "--split"),
+        times: Optional[str] = typer.Option(None, "--times"),
+        videos: Optional[str] = typer.Option(None, "--videos", help="ego4d: full_scale | clips."),
+        verbose: bool = typer.Option(False, "--verbose", "-v"),
+    ) -> None:
+        """Run the interaction classification alone over a source: writes OUT/classify.parquet and the
+        answer cache that `textaff build --out OUT` then reuses."""
+        setup_logging(verbose)
+        from ..stages.classify import classify_refs
+
+        cfg = config_or_fail(config, set_)
+        refs = source_clips_or_fail(source, root, split, times, limit, videos=videos)
+        out.mkdir(parents=True, exist_ok=True)
+        df = classify_refs(refs, cfg, out)
+        ok = df["error_type"].isna()
+        typer.echo(f"classified {int(ok.sum())}/{len(df)} clips: {int((df['interaction'] == 'hand').sum())} hand, "
+                   f"{int((df['interaction'] == 'tool').sum())} tool; table {out / 'classify.parquet'}")
+        if not ok.all():
+            typer.echo(f"{int((~ok).sum())} clips failed; rerun to retry them (answers are cached)", err=True)
