@@ -66,7 +66,7 @@ import numpy as np  # noqa: E402
 
 from textaff_pipeline.config import RunConfig, load_config  # noqa: E402
 from textaff_pipeline.io.parquet import row_from_state, tuples_table, write_table  # noqa: E402
-from textaff_pipeline.runner import clip_seed  # noqa: E402
+from textaff_pipeline.state import clip_seed  # noqa: E402
 from textaff_pipeline.sources.base import build_source  # noqa: E402
 from textaff_pipeline.stages import build_stages  # noqa: E402
 from textaff_pipeline.stages.base import StageContext  # noqa: E402

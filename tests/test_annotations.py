@@ -23,7 +23,7 @@ from textaff_pipeline.annotations import (
     write_annotations,
 )
 from textaff_pipeline.config import ContactConfig, FitConfig
-from textaff_pipeline.runner import clip_seed
+from textaff_pipeline.state import clip_seed
 from textaff_pipeline.synth.masks import rle_decode
 from textaff_pipeline.types import ErrorRecord
 from textaff_pipeline.vision.contact import contact_heatmap

@@ -13,8 +13,7 @@ import pytest
 from helpers import textaff
 from textaff_pipeline.build import BuildSpec, ExtendRefused, RunMismatch, extend_run, open_run
 from textaff_pipeline.config import load_config
-from textaff_pipeline.runner import load_refs
-from textaff_pipeline.state import read_errors, read_manifest, read_tuples
+from textaff_pipeline.state import load_refs, read_errors, read_manifest, read_tuples
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"

@@ -20,17 +20,14 @@ from textaff_pipeline.annotations import annotations_from_ground_truth, convert_
 from textaff_pipeline.baselines import gaussian_heatmap, median_displacement, reference_system, reference_systems
 from textaff_pipeline.evaluate import (
     EvalConfig,
-    System,
     action_group,
     default_out_dir,
     evaluate,
-    gold_as_predictions,
-    load_system,
-    prediction_table,
     score_system,
     write_report,
 )
 from textaff_pipeline.io.parquet import decode_heatmap
+from textaff_pipeline.predictions import System, gold_as_predictions, load_system, prediction_table
 from textaff_pipeline.vision.curve import CurveParams, curve_points
 
 ROOT = Path(__file__).resolve().parents[1]

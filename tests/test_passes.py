@@ -42,7 +42,7 @@ from textaff_pipeline.io.parquet import encode_heatmap, errors_table, tuples_tab
 from textaff_pipeline.passes import (ALL, CPU, GPU, SAVED_SCHEMA, mask_from_runs, mask_runs, pass_resources,
                                      pending_for, resolve_pass, restore_state, saved_state_path, saved_table,
                                      state_row)
-from textaff_pipeline.runner import load_run_config
+from textaff_pipeline.state import load_run_config
 from textaff_pipeline.state import Unit, done_units, pending_units, read_errors, read_tuples, run_status
 from textaff_pipeline.synth import read_ground_truth
 from textaff_pipeline.types import Box, ClipRef, ClipState, DetObject, FrameDetections, Hand

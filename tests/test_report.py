@@ -21,8 +21,7 @@ import pytest
 
 from helpers import chromium, textaff
 from textaff_pipeline.io.layout import RunLayout
-from textaff_pipeline.runner import load_run_config
-from textaff_pipeline.state import latest_outcomes, read_tuples
+from textaff_pipeline.state import latest_outcomes, load_run_config, read_tuples
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "local"

@@ -214,7 +214,7 @@ def test_cancelled_array_build_returns_with_the_units_pending(slurm_cluster, hoo
 
 
 def _config_hash(run: Path) -> str:
-    from textaff_pipeline.runner import load_run_config
+    from textaff_pipeline.state import load_run_config
 
     return load_run_config(RunLayout(run))[1]
 

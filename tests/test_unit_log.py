@@ -11,8 +11,8 @@ import pytest
 from textaff_pipeline import runner
 from textaff_pipeline.build import BuildSpec, open_run
 from textaff_pipeline.config import load_config
-from textaff_pipeline.io.debug import DebugPolicy
-from textaff_pipeline.runner import UnitFailed, run_unit, write_debug_policy
+from textaff_pipeline.io.debug import DebugPolicy, write_debug_policy
+from textaff_pipeline.runner import UnitFailed, run_unit
 from textaff_pipeline.types import ClipError
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples" / "local"

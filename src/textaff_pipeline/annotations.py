@@ -49,7 +49,7 @@ Trajectory key points -> parameters: `fit_curve(t, points, fit_cfg, seed, size=(
 drops barely visible rotations shapes training targets, not gold; the BIC still settles a
 straight path); fewer than four points get the translation-only model (fit_curve's rule).
 
-Seeds: each clip's conversion seed is `runner.clip_seed(seed, clip_id)`, so a label does not
+Seeds: each clip's conversion seed is `state.clip_seed(seed, clip_id)`, so a label does not
 depend on the order of the file.
 """
 
@@ -67,7 +67,7 @@ import numpy as np
 
 from .config import ContactConfig, FitConfig
 from .io.atomic import write_text
-from .runner import clip_seed
+from .state import clip_seed
 from .synth.masks import rle_decode
 from .types import ClipError, ErrorRecord
 from .vision.contact import contact_heatmap, region_points
@@ -154,7 +154,7 @@ class AnnotationConfig:
 
     reg_covar_px2: float = 4.0  # px^2 added to the key-point Gaussian's covariance
     min_contact_points: int = 2  # fewer usable contact points fail the record (GMM needs 2)
-    seed: int = 0  # per clip: runner.clip_seed(seed, clip_id)
+    seed: int = 0  # per clip: state.clip_seed(seed, clip_id)
 
 
 @dataclass(frozen=True, eq=False)

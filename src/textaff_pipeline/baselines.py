@@ -29,7 +29,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import pyarrow as pa
 
-from .evaluate import PARAM_COLUMNS, System, prediction_table
+from .predictions import PARAM_COLUMNS, System, prediction_table
 from .vision.curve import CurveParams, curve_points
 
 log = logging.getLogger(__name__)

@@ -21,7 +21,7 @@ from .config import RunConfig
 from .io.atomic import write_text
 from .io.layout import RunLayout
 from .io.parquet import write_table
-from .runner import refs_table
+from .state import refs_table
 from .sources.base import SourceError, build_source
 
 log = logging.getLogger(__name__)
@@ -135,7 +135,7 @@ def _make_dirs(layout: RunLayout) -> None:
 def _creation_lock(layout: RunLayout) -> Iterator[None]:
     """A blocking exclusive flock on locks/create.lock (made with the folder if need be). A lock
     file a failed creator unlinked while we waited is no lock: then take the new one."""
-    path = layout.locks_dir / CREATE_LOCK
+    path = layout.create_lock
     while True:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -155,14 +155,11 @@ def _creation_lock(layout: RunLayout) -> Iterator[None]:
             os.close(fd)
 
 
-CREATE_LOCK = "create.lock"
-
-
 def _undo_creation(layout: RunLayout, written: list[Path], made_root: bool) -> None:
     """Remove what a failed creation wrote, its lock file, and the folder if it made it."""
     for p in reversed(written):
         p.unlink(missing_ok=True)
-    (layout.locks_dir / CREATE_LOCK).unlink(missing_ok=True)  # a creator waiting on it takes a new one
+    layout.create_lock.unlink(missing_ok=True)  # a creator waiting on it takes a new one
     for d in (layout.locks_dir, layout.root) if made_root else (layout.locks_dir,):
         try:
             d.rmdir()
@@ -206,10 +203,10 @@ def extend_run(layout: RunLayout, cfg: RunConfig, spec: BuildSpec) -> Extension:
         raise ExtendRefused(f"{layout.root} was built with --limit {spec.limit}: its clips are the source's "
                             "first N, so it cannot be extended; build the whole source into a new --out folder")
     from .executors.packing import pack_shards
-    from .runner import UnitBusy, exclusive_flock
+    from .io.locks import UnitBusy, exclusive_flock
 
     try:
-        with exclusive_flock(layout.locks_dir / "extend.lock", "extend"):
+        with exclusive_flock(layout.extend_lock, "extend"):
             new = new_source_clips(layout, spec)
             if not new:
                 return Extension(0, [])

@@ -59,8 +59,7 @@ from .io import integrity
 from .io.integrity import RunFileError, arrow_why, repair_remedy
 from .io.layout import RunLayout
 from .io.parquet import decode_heatmap, decode_image
-from .runner import load_run_config
-from .state import done_marker, done_units
+from .state import done_marker, done_units, load_run_config
 from .vision.curve import CurveParams
 from .vision.encoding import encode
 

@@ -1,8 +1,8 @@
 """Scoring tuples against gold annotations, the way the paper's section 4 does.
 
 Any table in tuple schema v1 (a run, a parquet file or a folder of them, a model's predictions
-written with `prediction_table`) is a *system*; each is scored against the gold labels that
-`annotations.convert_annotations` makes from an annotation file:
+written with `prediction_table`; predictions.py reads them all) is a *system*; each is scored
+against the gold labels that `annotations.convert_annotations` makes from an annotation file:
 
 - contact: the row's `heatmap` against the gold heatmap at the gold image size with
   `metrics.heatmap_scores` (SIM, CC against the continuous map; AUC-Judd, NSS against the gold
@@ -41,18 +41,16 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.dataset as pads
-import pyarrow.parquet as pq
 
 from .annotations import AnnotationConfig, GoldLabel, convert_annotations, read_annotations
+from .baselines import reference_systems
 from .config import ContactConfig, FitConfig
 from .io.atomic import write_text
 from .io.layout import RunLayout
-from .io.parquet import TUPLE_SCHEMA, decode_heatmap, encode_heatmap
+from .io.parquet import decode_heatmap
 from .metrics import MetricInputError, heatmap_scores, trajectory_scores_batch
-from .runner import clip_seed, load_run_config
-from .state import done_units, read_tuples
+from .predictions import PARAM_COLUMNS, System, is_run_folder, load_predictions, load_system
+from .state import clip_seed, load_run_config
 from .types import ErrorRecord
 from .vision.curve import CurveParams, curve_points
 
@@ -63,17 +61,11 @@ __all__ = [
     "EvalConfig",
     "EvalReport",
     "MetricStat",
-    "PREDICTION_COLUMNS",
-    "System",
     "SystemReport",
     "action_group",
     "default_out_dir",
     "evaluate",
     "evaluate_files",
-    "gold_as_predictions",
-    "load_predictions",
-    "load_system",
-    "prediction_table",
     "score_system",
     "write_report",
 ]
@@ -87,10 +79,6 @@ METRIC_LABELS = {"sim": "SIM ↑", "cc": "CC ↑", "auc_judd": "AUC-J ↑", "nss
 INTERACTIONS = ("hand", "tool")
 ACTION_GROUPS = ("pick/take", "open", "other")
 ALL = "all"
-PARAM_COLUMNS = ("traj_x0", "traj_y0", "traj_theta", "traj_a", "traj_psi", "traj_b", "traj_phi")
-REQUIRED_COLUMNS = ("clip_id", "width", "height")
-PREDICTION_COLUMNS = REQUIRED_COLUMNS + ("interaction", "verb", "narration", "heatmap") + PARAM_COLUMNS
-CONTEXT_COLUMNS = ("object_box_obs", "hand_box_obs")  # read when present: the reference systems use them
 
 # EPIC-KITCHENS-100 verb classes (EPIC_100_verb_classes.csv): class 0 "take" and class 3 "open"
 TAKE_VERBS = frozenset((
@@ -131,91 +119,6 @@ def action_group(verb: str | None, narration: str | None = None) -> str:
         if v in OPEN_VERBS:
             return "open"
     return "other"
-
-
-# ----------------------------------------------------------------------------- prediction tables
-
-
-def prediction_schema() -> pa.Schema:
-    """The columns a prediction needs, typed as in tuple schema v1 (heatmap and trajectory
-    parameters nullable: a system may predict only one of them)."""
-    return pa.schema([TUPLE_SCHEMA.field(c) for c in PREDICTION_COLUMNS])
-
-
-def prediction_table(records: Sequence[Mapping[str, Any]]) -> pa.Table:
-    """Rows {clip_id, width, height, heatmap: (H, W) float array or PNG bytes or None,
-    traj_*: float or None, interaction / verb / narration: optional} -> a table in the tuple
-    schema's types, sorted by clip_id. A model writes its predictions this way to be scored."""
-    rows = []
-    for r in records:
-        heat = r.get("heatmap")
-        if heat is not None and not isinstance(heat, (bytes, bytearray)):
-            heat = encode_heatmap(np.asarray(heat))
-        row = {c: r.get(c) for c in PREDICTION_COLUMNS}
-        row["heatmap"] = heat
-        rows.append(row)
-    rows.sort(key=lambda r: r["clip_id"])
-    return pa.Table.from_pylist(rows, schema=prediction_schema())
-
-
-def gold_as_predictions(labels: Mapping[str, GoldLabel]) -> pa.Table:
-    """The gold labels as a prediction table (a system that should score perfectly, up to the
-    8-bit heatmap quantisation)."""
-    recs = []
-    for g in labels.values():
-        p = g.params
-        recs.append({"clip_id": g.clip_id, "width": g.size[0], "height": g.size[1], "interaction": g.interaction,
-                     "verb": g.verb, "narration": g.narration, "heatmap": g.heatmap,
-                     **{c: float(getattr(p, c[len("traj_"):])) for c in PARAM_COLUMNS}})
-    return prediction_table(recs)
-
-
-def _is_run(path: Path) -> bool:
-    return path.is_dir() and RunLayout(path).done_dir.is_dir()
-
-
-def load_predictions(path: str | Path) -> pa.Table:
-    """The scorable columns (PREDICTION_COLUMNS and CONTEXT_COLUMNS that exist) of a run folder
-    (its done shards), a parquet file, or a folder of parquet files (dot- and underscore-prefixed
-    files ignored, as pyarrow does)."""
-    p = Path(path)
-    if _is_run(p):
-        shards = [RunLayout(p).shard(unit) for unit in done_units(RunLayout(p))]
-        names = pq.read_schema(shards[0]).names if shards else list(TUPLE_SCHEMA.names)
-    elif p.is_dir():
-        dset = pads.dataset(p, format="parquet")
-        names = dset.schema.names
-    elif p.is_file():
-        names = pq.read_schema(p).names
-    else:
-        raise FileNotFoundError(f"no run folder or parquet file at {p}")
-    missing = [c for c in REQUIRED_COLUMNS if c not in names]
-    if missing:
-        raise ValueError(f"{p}: not scorable, missing column(s) {missing} (tuple schema v1 needs them)")
-    keep = [c for c in PREDICTION_COLUMNS + CONTEXT_COLUMNS if c in names]  # never the image bytes
-    if _is_run(p):
-        return read_tuples(p, columns=keep)
-    if p.is_dir():
-        return dset.to_table(columns=keep)
-    return pq.read_table(p, columns=keep)
-
-
-@dataclass
-class System:
-    """A named table of predictions (tuple schema v1 columns)."""
-
-    name: str
-    table: pa.Table
-    source: str = ""
-    notes: tuple[str, ...] = ()
-
-
-def load_system(path: str | Path, name: str | None = None) -> System:
-    """A system from a path; its name defaults to the run folder's (or file's) name."""
-    p = Path(path)
-    if name is None:
-        name = p.parent.name if p.name == "shards" else (p.name if p.is_dir() else p.stem)
-    return System(name=name, table=load_predictions(p), source=str(p))
 
 
 # ----------------------------------------------------------------------------- scoring
@@ -481,7 +384,7 @@ def evaluate(
 
 
 def _run_label_configs(path: Path) -> tuple[ContactConfig, FitConfig] | None:
-    if not _is_run(path) or not RunLayout(path).config.is_file():
+    if not is_run_folder(path) or not RunLayout(path).config.is_file():
         return None
     cfg, _ = load_run_config(RunLayout(path))
     return cfg.contact, cfg.fit
@@ -523,8 +426,6 @@ def evaluate_files(
     anns = read_annotations(gold)
     labels, errors = convert_annotations(anns, contact, fit, annotation_cfg)
     if baselines:
-        from .baselines import reference_systems  # baselines build on this module's tables
-
         prior_table = load_predictions(prior) if prior is not None else systems[0].table
         systems += reference_systems(systems[0].table, prior_table)
     report = evaluate(systems, labels, cfg, gold_source=str(gold), n_gold=len(anns), gold_errors=errors)
@@ -536,8 +437,8 @@ def default_out_dir(pred: str | Path) -> Path:
     """Where `textaff eval` writes by default: `<run>/eval` for a run folder, else a sibling
     `<name>-eval` folder (never inside a folder of parquet files that readers glob)."""
     p = Path(pred)
-    if _is_run(p):
-        return p / "eval"
+    if is_run_folder(p):
+        return RunLayout(p).eval_dir
     if p.is_dir():
         return p.parent / f"{p.name}-eval"
     if any(q != p for q in p.parent.glob("*.parquet")):  # a file among shards: step out of the folder

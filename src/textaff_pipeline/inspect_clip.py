@@ -17,7 +17,7 @@ import pyarrow.compute as pc
 
 from .io.debug import NUMBERS_FILE, debug_dir, write_clip_debug
 from .io.layout import RunLayout
-from .state import latest_outcomes, read_manifest, read_tuples
+from .state import clip_seed, latest_outcomes, load_refs, load_run_config, read_manifest, read_tuples
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ def render_debug(run_dir: str | Path, clip_id: str, link: tuple[int, int] | None
     -> (debug folder, the re-run's error row or None, seconds)"""
     import time
 
-    from .runner import clip_seed, load_refs, load_run_config, process_clip
+    from .runner import process_clip  # re-running the stages is build code: imported only to render
     from .stages import build_stages
     from .stages.base import StageContext
 
@@ -97,8 +97,6 @@ def inspect_clip(run_dir: str | Path, clip_id: str, render: bool = True, force: 
         near = sorted(c for c in known if clip_id.lower() in c.lower())[:5]
         hint = f"; did you mean {', '.join(near)}?" if near else ""
         raise InspectError(f"clip {clip_id!r} is not in the run's manifest ({len(known)} clips){hint}")
-    from .runner import load_run_config
-
     _, chash = load_run_config(layout)
     outcome, errs = latest_outcomes(layout, chash)
     status = outcome.get(clip_id, "pending")

@@ -263,16 +263,12 @@ def describe_pass(cfg: RunConfig, requested: str) -> str:
 
 # ---- the run-folder files of the cpu pass --------------------------------------------------------
 
-def saved_dir(layout: RunLayout) -> Path:
-    return layout.root / "passes" / CPU
-
-
 def saved_state_path(layout: RunLayout, unit: str) -> Path:
-    return saved_dir(layout) / f"{unit}.parquet"
+    return layout.saved_state(unit)
 
 
 def saved_errors_path(layout: RunLayout, unit: str) -> Path:
-    return saved_dir(layout) / f"{unit}.errors.parquet"
+    return layout.saved_errors(unit)
 
 
 # ---- the state one pass hands the next -----------------------------------------------------------

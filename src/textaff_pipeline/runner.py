@@ -1,20 +1,20 @@
 """Run one unit of work (a shard, or a retry pass of its failed clips) into the run folder.
 
-`run_unit` is the single entry point every executor calls. It decides nothing about what is
-pending (the run folder does); it takes a lock so the same unit never runs twice at once, runs
-the stage chain clip by clip with errors as values, and writes shard, errors, stats and, last,
-the done marker — each atomically. With `pass_name` "cpu" or "gpu" it runs one pass of a split
-build (passes.py): the cpu pass ends with the saved state and the cpu marker, the gpu pass
-starts from them.
+`run_unit` is the single entry point every executor calls (`executors/base.run_shard` calls
+`run_unit_locked` under the unit's lock it already holds). It decides nothing about what is
+pending (the run folder does); the unit's one lock (io/locks.py) keeps the same unit from running
+twice at once; it runs the stage chain clip by clip with errors as values, and writes shard,
+errors, stats and, last, the done marker — each atomically. With `pass_name` "cpu" or "gpu"
+it runs one pass of a split build (passes.py): the cpu pass ends with the saved state and the
+cpu marker, the gpu pass starts from them.
+
+Reading a run (config, refs, markers, rows) is state.py's; the paths are io/layout.py's; the
+lock is io/locks.py's. Nothing that only reads a run imports this module.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import fcntl
-import hashlib
 import logging
-import os
 import time
 import traceback
 from contextlib import contextmanager
@@ -22,30 +22,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-import yaml
-
-from .config import RunConfig, config_from_dict
 from .io.atomic import TMP_PREFIX, write_json
 from .io.integrity import file_sizes, sha256_file
 from .io.layout import RunLayout
+from .io.locks import UnitBusy, unit_lock
 from .io.parquet import errors_table, row_from_state, tuples_table, write_table
 from .stages import build_stages
 from .stages.base import Stage, StageContext
-from .io.debug import DebugPolicy, write_clip_debug
+from .io.debug import read_debug_policy, write_clip_debug
 from .passes import (ALL, CPU, FRAMES_STAGE, ReDecode, SavedStateError, SavedUnit, UnitPass, read_saved,
                      restore_state, saved_errors_path, saved_state_path, state_row, unit_pass, write_saved)
-from .state import Unit, is_pass_done, pass_marker_path, read_done, read_manifest, read_pass_marker, unit_clip_ids
+from .state import (Unit, clip_seed, is_pass_done, load_refs, load_run_config, pass_marker_path, read_done,
+                    read_manifest, read_pass_marker, unit_clip_ids)
 from .types import ClipError, ClipRef, ClipState, ErrorRecord
+
+__all__ = ["UnitBusy", "UnitFailed", "UnitResult", "process_clip", "run_unit", "run_unit_locked"]
 
 log = logging.getLogger(__name__)
 
 PKG_LOGGER = "textaff_pipeline"
-
-
-class UnitBusy(RuntimeError):
-    """Another process holds this unit's lock."""
 
 
 class UnitFailed(RuntimeError):
@@ -61,88 +56,7 @@ class UnitResult:
     skipped_busy: bool = False
 
 
-def clip_seed(run_seed: int, clip_id: str) -> int:
-    """Deterministic per-clip seed from (run seed, clip id)."""
-    h = hashlib.sha256(f"{run_seed}:{clip_id}".encode()).digest()
-    return int.from_bytes(h[:4], "little")
-
-
-# ---- clip refs frozen in the run folder -------------------------------------------------
-
-_REF_FIELDS = [f.name for f in dataclasses.fields(ClipRef)]
-
-
-def refs_table(refs: Sequence[ClipRef]) -> pa.Table:
-    rows = []
-    for r in refs:
-        d = dataclasses.asdict(r)
-        d["context"] = list(r.context)
-        rows.append(d)
-    return pa.Table.from_pylist(rows)
-
-
-def load_refs(layout: RunLayout, clip_ids: Sequence[str]) -> list[ClipRef]:
-    wanted = set(clip_ids)
-    t = pq.read_table(layout.clips).to_pylist()
-    out = []
-    for d in t:
-        if d["clip_id"] in wanted:
-            d = {k: d.get(k) for k in _REF_FIELDS}
-            d["context"] = tuple(d["context"] or ())
-            out.append(ClipRef(**d))
-    order = {c: i for i, c in enumerate(clip_ids)}
-    return sorted(out, key=lambda r: order[r.clip_id])
-
-
-def load_run_config(layout: RunLayout) -> tuple[RunConfig, str]:
-    doc = yaml.safe_load(layout.config.read_text())
-    return config_from_dict(doc["config"]), doc["config_hash"]
-
-
-DEBUG_POLICY_FILE = "debug_policy.json"
-
-
-def read_debug_policy(layout: RunLayout) -> DebugPolicy:
-    """The debug policy of the current launch (`build --debug`), kept in the run folder so that
-    workers on any executor see it; it is not part of the config (it changes no row). Default:
-    failed clips get their debug folders."""
-    p = layout.root / DEBUG_POLICY_FILE
-    if not p.is_file():
-        return DebugPolicy("failed")
-    import json
-
-    d = json.loads(p.read_text())
-    return DebugPolicy(d.get("mode", "failed"), int(d.get("n", 0)))
-
-
-def write_debug_policy(layout: RunLayout, policy: DebugPolicy) -> None:
-    write_json(layout.root / DEBUG_POLICY_FILE, {"mode": policy.mode, "n": policy.n})
-
-
-# ---- locking -------------------------------------------------------------------------------
-
-@contextmanager
-def unit_lock(layout: RunLayout, unit: str) -> Iterator[None]:
-    """The unit's exclusive lock (see exclusive_flock)."""
-    with exclusive_flock(layout.lock(unit), unit):
-        yield
-
-
-@contextmanager
-def exclusive_flock(path: Path, unit: str) -> Iterator[None]:
-    """An exclusive, non-blocking flock on `path` (raises UnitBusy(unit) when held); released by
-    the kernel if the process dies."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)  # less the umask, as any file
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as e:
-            raise UnitBusy(unit) from e
-        yield
-    finally:
-        os.close(fd)
-
+# ---- the unit's log ----------------------------------------------------------------------------
 
 @contextmanager
 def unit_log(layout: RunLayout, unit: str) -> Iterator[None]:
@@ -207,9 +121,19 @@ def run_unit(run_dir: str | Path, unit_name: str,
     pending). `stages`: the whole chain to use instead of build_stages (the pass picks its part)."""
     layout = RunLayout(Path(run_dir))
     unit = Unit.parse(unit_name)
+    with unit_lock(layout, unit.name):
+        return run_unit_locked(layout.root, unit.name, on_clip=on_clip, stages=stages, pass_name=pass_name)
+
+
+def run_unit_locked(run_dir: str | Path, unit_name: str,
+                    on_clip: Callable[[str, bool], None] | None = None,
+                    stages: Sequence[Stage] | None = None, pass_name: str = ALL) -> UnitResult:
+    """run_unit for a caller that holds the unit's lock (io/locks.unit_lock) already."""
+    layout = RunLayout(Path(run_dir))
+    unit = Unit.parse(unit_name)
     cfg, config_hash = load_run_config(layout)
     t_start = time.perf_counter()
-    with unit_lock(layout, unit.name), unit_log(layout, unit.name):
+    with unit_log(layout, unit.name):
         up = unit_pass(layout, cfg, unit, config_hash, pass_name)
         if up is None or is_pass_done(layout, unit, config_hash, up.name):  # nothing to do, or done meanwhile
             d = read_done(layout, unit.name) or read_pass_marker(layout, unit.name, CPU, config_hash) or {}

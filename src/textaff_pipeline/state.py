@@ -1,6 +1,13 @@
-"""What a run folder says about itself: the frozen manifest, which units are done, pending or
-failed, and the rows readers may see. Everything here is read from files, so any executor (or
-none) can be writing the run while `textaff status` looks at it.
+"""What a run folder says about itself — the one module that reads a run: its config
+(config.yaml -> RunConfig), the frozen manifest and clip refs (clips.parquet), which units are
+done, pending or failed, and the rows and errors readers may see. Everything here is read from
+files, so any executor (or none) can be writing the run while `textaff status` looks at it.
+
+Readers (status, report, eval, annotations, TupleDataset, the trainers, inspect, verify) import
+this module and io/layout.py, never the runner: reading a finished run needs no build code. It
+lives beside the done markers on purpose: what a run holds *is* what its markers list, so the
+config, refs and rows are read in the same place as the markers that make them visible. The
+paths themselves are io/layout.py's; the per-unit lock is io/locks.py's.
 
 A *unit* is a shard (`00042`) or a retry pass of its failed clips (`00042.r1`). A unit is done
 iff `done/<unit>.json` exists with the run's config hash. A build split into passes (passes.py)
@@ -10,19 +17,25 @@ Whatever lists done/ goes through `done_units`, which leaves pass markers out.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+import yaml
 
+from .config import RunConfig, config_from_dict
 from .io import integrity
 from .io.atomic import write_json
 from .io.integrity import RunFileError, repair_remedy
 from .io.layout import RunLayout
 from .io.parquet import ERROR_SCHEMA, TUPLE_SCHEMA, V2_COLUMNS, readable_columns, with_v2_columns
+from .types import ClipRef
 
 
 @dataclass(frozen=True)
@@ -48,6 +61,51 @@ CPU_PASS = "cpu"  # the one pass that leaves a marker of its own (passes.py)
 PASS_MARKERS = (CPU_PASS,)
 
 
+# ---- the run's identity and its frozen clips -------------------------------------------------
+
+def load_run_config(layout: RunLayout) -> tuple[RunConfig, str]:
+    """The run's resolved config and its hash, from config.yaml (written last at creation)."""
+    doc = yaml.safe_load(layout.config.read_text())
+    return config_from_dict(doc["config"]), doc["config_hash"]
+
+
+def clip_seed(run_seed: int, clip_id: str) -> int:
+    """Deterministic per-clip seed from (run seed, clip id): the runner seeds each clip's state
+    with it, and readers that re-derive a clip's randomness (eval's AUC jitter, gold conversion,
+    inspect's re-run) use the same."""
+    h = hashlib.sha256(f"{run_seed}:{clip_id}".encode()).digest()
+    return int.from_bytes(h[:4], "little")
+
+
+_REF_FIELDS = [f.name for f in dataclasses.fields(ClipRef)]
+
+
+def refs_table(refs: Sequence[ClipRef]) -> pa.Table:
+    """ClipRefs as the rows of clips.parquet (build.py freezes them there)."""
+    rows = []
+    for r in refs:
+        d = dataclasses.asdict(r)
+        d["context"] = list(r.context)
+        rows.append(d)
+    return pa.Table.from_pylist(rows)
+
+
+def load_refs(layout: RunLayout, clip_ids: Sequence[str]) -> list[ClipRef]:
+    """The frozen ClipRefs of `clip_ids` from clips.parquet, in the order asked (unknown ids left out)."""
+    wanted = set(clip_ids)
+    t = pq.read_table(layout.clips).to_pylist()
+    out = []
+    for d in t:
+        if d["clip_id"] in wanted:
+            d = {k: d.get(k) for k in _REF_FIELDS}
+            d["context"] = tuple(d["context"] or ())
+            out.append(ClipRef(**d))
+    order = {c: i for i, c in enumerate(clip_ids)}
+    return sorted(out, key=lambda r: order[r.clip_id])
+
+
+# ---- units and their markers ------------------------------------------------------------------
+
 def is_unit_name(name: str) -> bool:
     return _UNIT_NAME.match(name) is not None
 
@@ -65,7 +123,7 @@ def pass_marker_path(layout: RunLayout, unit_name: str, pass_name: str) -> Path:
     """done/<unit>.<pass>.json: written last by a unit's cpu pass."""
     if pass_name not in PASS_MARKERS:
         raise ValueError(f"pass {pass_name!r} leaves no marker of its own (markers: {PASS_MARKERS})")
-    return layout.done_dir / f"{unit_name}.{pass_name}.json"
+    return layout.pass_marker(unit_name, pass_name)
 
 
 def read_pass_marker(layout: RunLayout, unit_name: str, pass_name: str,
@@ -97,7 +155,7 @@ def read_manifest(layout: RunLayout) -> dict[int, list[str]]:
 
 
 def retry_manifest_path(layout: RunLayout, unit: Unit) -> Path:
-    return layout.root / "retries" / f"{unit.name}.json"
+    return layout.retry(unit.name)
 
 
 def unit_clip_ids(layout: RunLayout, unit: Unit, manifest: dict[int, list[str]] | None = None) -> list[str]:
@@ -130,7 +188,7 @@ def all_units(layout: RunLayout, manifest: dict[int, list[str]] | None = None) -
     """Every unit the run has planned: all shards plus every retry pass written so far."""
     manifest = manifest if manifest is not None else read_manifest(layout)
     units = [Unit(s, 0) for s in sorted(manifest)]
-    rdir = layout.root / "retries"
+    rdir = layout.retries_dir
     if rdir.is_dir():
         units += sorted((Unit.parse(p.stem) for p in rdir.glob("*.json") if is_unit_name(p.stem)),
                         key=lambda u: (u.shard_id, u.attempt))

@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 
 from .io.integrity import arrow_why, file_problem, marker_key
 from .io.layout import RunLayout
+from .io.locks import UnitBusy, unit_lock
 from .state import CPU_PASS, is_unit_name
 
 
@@ -62,9 +63,7 @@ def _markers(layout: RunLayout) -> list[tuple[str, Path]]:
 def _default_files(layout: RunLayout, unit: str, marker: Path) -> tuple[str, ...]:
     """What a marker that cannot be read finished, by the layout's names."""
     if marker.name.endswith(f".{CPU_PASS}.json"):
-        from .passes import saved_errors_path, saved_state_path
-
-        paths = [saved_state_path(layout, unit), saved_errors_path(layout, unit)]
+        paths = [layout.saved_state(unit), layout.saved_errors(unit)]
     else:
         paths = [layout.shard(unit), layout.errors(unit)]
     return tuple(marker_key(layout.root, p) for p in paths)
@@ -111,15 +110,13 @@ def verify_run(run_dir: str | Path) -> VerifyReport:
 def repair_run(run_dir: str | Path, report: VerifyReport) -> list[Repair]:
     """Move each bad unit's marker, then its files (and its stats), into quarantine/<time>/ under
     the unit's lock (a unit being rerun right now is skipped). The unit is then pending."""
-    from .runner import UnitBusy, unit_lock
-
     layout = RunLayout(Path(run_dir))
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    dest = layout.quarantine_dir / stamp
+    dest = layout.quarantine(stamp)
     n = 0
     while dest.exists():  # two repairs in one second
         n += 1
-        dest = layout.quarantine_dir / f"{stamp}-{n}"
+        dest = layout.quarantine(f"{stamp}-{n}")
     out = []
     for bad in report.bad:
         moves = [bad.marker] + list(bad.files)

@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 from ..config import RunConfig
 from ..io.layout import RunLayout
 from ..io.parquet import decode_image
-from ..runner import load_refs, load_run_config
+from ..state import load_refs, load_run_config
 from ..types import ClipError, ClipRef, ErrorRecord
 from ..video import VideoPool, sample_times
 

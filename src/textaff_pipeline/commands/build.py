@@ -54,9 +54,8 @@ def register(app: typer.Typer) -> None:
         setup_logging(verbose)
         from ..build import (BuildSpec, ExtendRefused, RunCreateError, RunMismatch, extend_run, new_source_clips,
                              open_run)
-        from ..io.debug import DebugPolicy
+        from ..io.debug import DebugPolicy, write_debug_policy
         from ..passes import PassError, check_pass_name, describe_pass, pending_for
-        from ..runner import write_debug_policy
         from ..sources.base import SourceError
         from ..state import run_status
 

@@ -42,8 +42,7 @@ def register(app: typer.Typer) -> None:
         from ..io.integrity import RunFileError
         from ..io.layout import RunLayout
         from ..passes import PassError, check_pass_name, describe_pass, pending_for
-        from ..runner import load_run_config
-        from ..state import plan_retry, run_status
+        from ..state import load_run_config, plan_retry, run_status
 
         layout = RunLayout(run)
         if not layout.manifest.is_file():

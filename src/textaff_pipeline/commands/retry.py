@@ -26,8 +26,7 @@ def register(app: typer.Typer) -> None:
         setup_logging(verbose)
         from ..io.integrity import RunFileError
         from ..io.layout import RunLayout
-        from ..runner import load_run_config
-        from ..state import plan_retry
+        from ..state import load_run_config, plan_retry
 
         chosen = choose_executor(executor, executor_config, exec_set, workers=workers)
         layout = RunLayout(run)

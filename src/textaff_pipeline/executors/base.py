@@ -25,10 +25,9 @@ import socket
 import threading
 import time
 import traceback
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Protocol, Sequence, runtime_checkable
+from typing import Any, Callable, Protocol, Sequence, runtime_checkable
 
 import pyarrow.parquet as pq
 
@@ -38,8 +37,9 @@ from ..io.yaml_tree import Words, load_tree
 # planned in passes.py; MODEL_STAGES, Pass, plan_passes and stage_resources are re-exported for callers of this module
 from ..passes import (ALL, CPU, MODEL_STAGES, Pass, Resources, check_pass_name, pass_done,  # noqa: F401
                       pass_resources, plan_passes, saved_errors_path, saved_state_path, stage_resources)
-from ..runner import UnitBusy, UnitFailed, UnitResult, exclusive_flock, load_run_config, run_unit
-from ..state import Unit, pass_marker_path
+from ..io.locks import UnitBusy, unit_lock
+from ..runner import UnitFailed, UnitResult, run_unit_locked
+from ..state import Unit, load_run_config, pass_marker_path
 
 log = logging.getLogger(__name__)
 
@@ -78,18 +78,19 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
               executor: str = "local", pass_name: str = ALL) -> ShardOutcome:
     """The per-task function every executor calls, in whatever process it runs units in.
 
-    It claims the unit (a non-blocking flock beside the runner's own), re-reads the run folder
-    under that claim — a unit done meanwhile (for `pass_name`: a cpu pass is done by the cpu
-    marker) is not run again — then calls `runner.run_unit`.
+    It takes the unit's one lock (io/locks.unit_lock: non-blocking, so a unit held elsewhere is
+    BUSY) and holds it for the whole call: it re-reads the run folder under it — a unit done
+    meanwhile (for `pass_name`: a cpu pass is done by the cpu marker) is not run again — then
+    runs the unit (`runner.run_unit_locked`), so check-done-then-run is atomic among all runners.
     While it holds the unit it keeps `progress/<unit>.json` up to date (host, pid, executor,
     clips finished), which `read_progress` shows; the file is removed when the call returns.
     Only UnitBusy / UnitFailed / Exception become values: SystemExit (submitit's requeue on
-    preemption) and KeyboardInterrupt pass through, and the kernel drops the locks."""
+    preemption) and KeyboardInterrupt pass through, and the kernel drops the lock."""
     layout = RunLayout(Path(run_dir))
     unit = Unit.parse(unit_name)
     try:
         check_pass_name(pass_name)
-        with _claim(layout, unit.name):
+        with unit_lock(layout, unit.name):
             cfg, config_hash = load_run_config(layout)
             if pass_done(layout, cfg, unit, config_hash, pass_name):
                 return ShardOutcome(unit.name, ALREADY_DONE)
@@ -102,7 +103,7 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
                     on_clip(clip_id, ok)
 
             try:
-                res = run_unit(layout.root, unit.name, on_clip=tick, pass_name=pass_name)
+                res = run_unit_locked(layout.root, unit.name, on_clip=tick, pass_name=pass_name)
             finally:
                 progress.remove()
             return ShardOutcome(unit.name, DONE, res)
@@ -113,14 +114,6 @@ def run_shard(run_dir: str | Path, unit_name: str, on_clip: Tick | None = None,
     except Exception as e:  # an I/O error or a bug outside the clip loop: this unit only
         log.error("unit %s: %s\n%s", unit.name, e, traceback.format_exc())
         return ShardOutcome(unit.name, FAILED, message=f"{type(e).__name__}: {e}")
-
-
-@contextmanager
-def _claim(layout: RunLayout, unit: str) -> Iterator[None]:
-    """Exclusive, non-blocking; makes check-done-then-run atomic among run_shard callers.
-    Released by the kernel if the process dies."""
-    with exclusive_flock(layout.locks_dir / f"{unit}.claim", unit):
-        yield
 
 
 # ---- progress of running units, in the run folder -----------------------------------------------
@@ -152,7 +145,7 @@ class _ProgressWriter:
     daemon thread (a clip may take minutes), so that an old `updated_at` means the worker is gone."""
 
     def __init__(self, layout: RunLayout, unit: str, executor: str, pass_name: str = ALL):
-        self.path = progress_dir(layout) / f"{unit}.json"
+        self.path = layout.progress(unit)
         self.doc = {"unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
                     "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
                     "clips_done": 0, "clips_failed": 0, "pass_name": pass_name}

@@ -71,8 +71,7 @@ def measured_seconds_per_cost(run_dir: str | Path) -> float | None:
     """Seconds per unit of cost over the finished shards of a run (e.g. a pilot run on a few
     hundred clips on the target nodes): sum of the shards' stats seconds / sum of their costs.
     None when nothing is finished."""
-    from ..runner import load_refs, load_run_config
-    from ..state import read_manifest
+    from ..state import load_refs, load_run_config, read_manifest
 
     layout = RunLayout(Path(run_dir))
     cfg, _ = load_run_config(layout)
@@ -89,7 +88,7 @@ def measured_seconds_per_cost(run_dir: str | Path) -> float | None:
 
 def manifest_costs(run_dir: str | Path) -> dict[int, int]:
     """Cost of each shard of a run's frozen manifest."""
-    from ..runner import load_refs, load_run_config
+    from ..state import load_refs, load_run_config
 
     layout = RunLayout(Path(run_dir))
     cfg, _ = load_run_config(layout)

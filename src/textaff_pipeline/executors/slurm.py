@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from ..io.layout import RunLayout
 from ..runner import UnitResult
 from ..state import Unit
 from .base import (ALL, DIED, DONE, STALE_S, ExecutorConfig, Problems, Resources, ShardOutcome, SlurmSettings, Tick,
@@ -91,7 +92,7 @@ def plan_jobs(run_dir: str | Path, units: Sequence[Unit], settings: SlurmSetting
     """The array and its parameters for `pass_name` of `units` (pure: nothing is submitted). GPUs
     are asked for when that pass has a stage that needs one: never for a cpu pass."""
     res = resources if resources is not None else run_resources(run_dir, pass_name)
-    folder = Path(settings.folder) if settings.folder else Path(run_dir) / "slurm"
+    folder = Path(settings.folder) if settings.folder else RunLayout(Path(run_dir)).slurm_dir
     # on Slurm one array holds up to MaxArraySize tasks and `%N` caps the running ones; the local
     # stand-in has no array: it starts every task at once, so the cap is the number of tasks
     max_tasks = settings.max_array_size if settings.cluster == "slurm" else settings.array_parallelism

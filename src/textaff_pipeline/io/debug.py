@@ -22,8 +22,9 @@ figures of `matches.png` are recomputed here (the homography stage keeps no keyp
 same masks and link method as the stage, for the chosen pair of frames.
 
 `write_clip_debug` is the runner's hook (called after each clip it debugs; DebugPolicy says
-which); `render_clip_debug` builds the same images and numbers in memory. Every file is
-written atomically.
+which, kept for the launch in the run folder's debug_policy.json: read_debug_policy /
+write_debug_policy); `render_clip_debug` builds the same images and numbers in memory. Every
+file is written atomically. This module reads the run folder through state.py, never the runner.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import numpy as np
 
 from .. import draw
 from ..config import RunConfig
+from ..state import load_run_config
 from ..types import Box, ClipState, ErrorRecord
 from ..vision.curve import CurveParams, curve_points
 from ..vision.handpose import interacting_hand
@@ -102,6 +104,23 @@ class DebugPolicy:
         if self.mode == "none":
             return False
         return failed or self.mode == "all" or clip_id in sampled
+
+
+def read_debug_policy(layout: RunLayout) -> DebugPolicy:
+    """The debug policy of the current launch (`build --debug`), kept in the run folder so that
+    workers on any executor see it; it is not part of the config (it changes no row). Default:
+    failed clips get their debug folders."""
+    p = layout.debug_policy
+    if not p.is_file():
+        return DebugPolicy("failed")
+    import json
+
+    d = json.loads(p.read_text())
+    return DebugPolicy(d.get("mode", "failed"), int(d.get("n", 0)))
+
+
+def write_debug_policy(layout: RunLayout, policy: DebugPolicy) -> None:
+    write_json(layout.debug_policy, {"mode": policy.mode, "n": policy.n})
 
 
 def debug_dir(run_dir: str | Path, clip_id: str) -> Path:
@@ -471,7 +490,6 @@ def write_clip_debug(run_dir: Path, state: ClipState, error: ErrorRecord | None,
     return it. cfg defaults to the run's own config (config.yaml)."""
     run_dir = Path(run_dir)
     if cfg is None:
-        from ..runner import load_run_config  # imported here: the runner imports this module
 
         cfg, _ = load_run_config(RunLayout(run_dir))
     dbg = render_clip_debug(state, error, cfg, link)

@@ -1,4 +1,8 @@
-"""Every path of a run folder, in one place (the run-folder contract: docs/architecture.md)."""
+"""Every path of a run folder, in one place (the run-folder contract: docs/architecture.md).
+
+No other module joins a name onto a run folder's root: writers and readers ask `RunLayout`.
+Reading what the files say (config, manifest, clip refs, done units, rows) is state.py's.
+"""
 
 from __future__ import annotations
 
@@ -52,13 +56,80 @@ class RunLayout:
         return self.root / "cache"
 
     @property
+    def classify_cache_dir(self) -> Path:
+        """cache/classify/: the classifier's answers keyed by prompt (stages/classify.py)."""
+        return self.cache_dir / "classify"
+
+    @property
+    def classify_table(self) -> Path:
+        """classify.parquet: the table `textaff classify SOURCE --out RUN` writes."""
+        return self.root / "classify.parquet"
+
+    @property
+    def debug_policy(self) -> Path:
+        """debug_policy.json: which clips get debug folders in this launch (io/debug.py)."""
+        return self.root / "debug_policy.json"
+
+    @property
+    def retries_dir(self) -> Path:
+        """retries/<unit>.json: the clips a retry pass (`00042.r1`) re-runs, frozen."""
+        return self.root / "retries"
+
+    def retry(self, unit: str) -> Path:
+        return self.retries_dir / f"{unit}.json"
+
+    def pass_dir(self, pass_name: str) -> Path:
+        """passes/<pass>/: the state a pass of a split build saves for the next (passes.py)."""
+        return self.root / "passes" / pass_name
+
+    def saved_state(self, unit: str) -> Path:
+        """passes/cpu/<unit>.parquet: the states a unit's cpu pass saved for its gpu pass."""
+        return self.pass_dir("cpu") / f"{unit}.parquet"
+
+    def saved_errors(self, unit: str) -> Path:
+        """passes/cpu/<unit>.errors.parquet: the clips a unit's cpu pass failed."""
+        return self.pass_dir("cpu") / f"{unit}.errors.parquet"
+
+    def pass_marker(self, unit: str, pass_name: str) -> Path:
+        """done/<unit>.<pass>.json: a pass marker (not a unit; state.done_units leaves it out)."""
+        return self.done_dir / f"{unit}.{pass_name}.json"
+
+    @property
+    def report_dir(self) -> Path:
+        """report/: the static HTML report (report.py)."""
+        return self.root / "report"
+
+    @property
+    def eval_dir(self) -> Path:
+        """eval/: where `textaff eval` writes for a run folder by default."""
+        return self.root / "eval"
+
+    @property
+    def slurm_dir(self) -> Path:
+        """slurm/: submitit's job files and logs when no other folder is set."""
+        return self.root / "slurm"
+
+    @property
     def locks_dir(self) -> Path:
         return self.root / "locks"
+
+    @property
+    def create_lock(self) -> Path:
+        """locks/create.lock: held (blocking) while the run folder is created (build.py)."""
+        return self.locks_dir / "create.lock"
+
+    @property
+    def extend_lock(self) -> Path:
+        """locks/extend.lock: held while `build --extend` appends shards."""
+        return self.locks_dir / "extend.lock"
 
     @property
     def quarantine_dir(self) -> Path:
         """quarantine/<time>/...: the files of units `textaff verify --repair` moved aside."""
         return self.root / "quarantine"
+
+    def quarantine(self, stamp: str) -> Path:
+        return self.quarantine_dir / stamp
 
     @property
     def progress_dir(self) -> Path:
@@ -88,6 +159,7 @@ class RunLayout:
         return self.done_dir / f"{unit}.json"
 
     def lock(self, unit: str) -> Path:
+        """locks/<unit>.lock: the unit's one lock, held by whoever runs it (io/locks.py)."""
         return self.locks_dir / f"{unit}.lock"
 
     def debug(self, clip_id: str) -> Path:

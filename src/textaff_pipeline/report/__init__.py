@@ -29,23 +29,22 @@ import logging
 from pathlib import Path
 
 from ..io.atomic import write_text
+from ..io.layout import RunLayout
 from ..quality import DOUBT_RULES, DoubtRules
 from .figures import MAX_CARDS, ReportData, collect, doubts_of, select_cards
 from .render import render_html
 from .thumbs import render_thumb, write_thumbs
 
-__all__ = ["MAX_CARDS", "REPORT_DIR", "ReportData", "build_report", "collect", "doubts_of", "render_html", "render_thumb",
+__all__ = ["MAX_CARDS", "ReportData", "build_report", "collect", "doubts_of", "render_html", "render_thumb",
            "select_cards"]
 
 log = logging.getLogger(__name__)
-
-REPORT_DIR = "report"  # inside the run folder
 
 
 def build_report(run_dir: str | Path, rules: DoubtRules = DOUBT_RULES, max_cards: int = MAX_CARDS) -> Path:
     """Write `<run_dir>/report/index.html` and its thumbnails. -> the HTML file's path"""
     data = collect(run_dir, rules, max_cards)
-    out_dir = data.run_dir / REPORT_DIR
+    out_dir = RunLayout(data.run_dir).report_dir
     write_thumbs(out_dir, data)
     path = out_dir / "index.html"
     write_text(path, render_html(data))

@@ -19,10 +19,6 @@ class StageContext:
     run_dir: Path | None  # None when a stage runs outside a build (tests, `textaff classify`)
     logger: logging.Logger
 
-    @property
-    def cache_dir(self) -> Path | None:
-        return None if self.run_dir is None else self.run_dir / "cache"
-
 
 @runtime_checkable
 class Stage(Protocol):

@@ -31,6 +31,7 @@ from ..backends.llm import (
 from ..backends.offline_classifier import OfflineClassifier
 from ..config import ClassifyConfig, RunConfig
 from ..io.atomic import atomic_path
+from ..io.layout import RunLayout
 from ..types import ClipError, ClipRef, ClipState
 from .base import StageContext
 
@@ -38,9 +39,6 @@ log = logging.getLogger(__name__)
 
 ClassifierFactory = Callable[[ClassifyConfig], ClassifierBackend]
 _CLASSIFIERS: dict[str, ClassifierFactory] = {}
-
-CACHE_SUBDIR = ("cache", "classify")
-TABLE_NAME = "classify.parquet"
 
 
 def register_classifier(name: str) -> Callable[[ClassifierFactory], ClassifierFactory]:
@@ -68,7 +66,7 @@ def _openai(cfg: ClassifyConfig) -> ClassifierBackend:
 
 
 def cache_dir(run_dir: str | Path) -> Path:
-    return Path(run_dir).joinpath(*CACHE_SUBDIR)
+    return RunLayout(Path(run_dir)).classify_cache_dir
 
 
 def build_classifier(cfg: ClassifyConfig, run_dir: str | Path | None = None) -> ClassifierBackend:
@@ -184,7 +182,7 @@ def classify_refs(refs: Sequence[ClipRef], cfg: ClassifyConfig | RunConfig,
                                      "interaction", "tool", "classify_source", "cached", "error_type",
                                      "error_message"])
     if run_dir is not None:
-        _write_parquet_atomic(df, Path(run_dir) / TABLE_NAME)
+        _write_parquet_atomic(df, RunLayout(Path(run_dir)).classify_table)
     if isinstance(backend, CachedClassifier):
         backend.cache.close()
     return df
