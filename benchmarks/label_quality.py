@@ -110,8 +110,7 @@ def score_clip(stages, ref, gt: dict, seed: int) -> ClipScore:
     assert done is not None and done.heatmap is not None and done.traj_params is not None
     cen = float(np.linalg.norm(heatmap_centroid(done.heatmap) - np.asarray(gt["contact_centroid_obs"])))
     t = np.linspace(0.0, 1.0, 31)
-    p = done.traj_params
-    est = curve_points(CurveParams(p["x0"], p["y0"], p["theta"], p["a"], p["psi"], p["b"], p["phi"]), t)
+    est = curve_points(done.traj_params, t)
     tp = gt["trajectory_params"]
     true = curve_points(CurveParams(tp["x0"], tp["y0"], tp["theta"], tp["a"], tp["psi"], tp["b"], tp["phi"]), t)
     ade = float(np.linalg.norm(est - true, axis=1).mean())

@@ -310,7 +310,7 @@ def time_clip(stages, ref: ClipRef, seed: int, keep_state: bool = False) -> Clip
         wall["write"] = time.perf_counter() - w0
     decoded = reader.frames_decoded - before
     return ClipTiming(ref.clip_id, err is None, err, cpu, wall, len(state.frames), max(0, decoded),
-                      retried=int(state.quality.get("hom_retried", 0)), state=state if keep_state else None)
+                      retried=int(state.quality.hom_retried), state=state if keep_state else None)
 
 
 def setup_stages(cfg: RunConfig):
@@ -683,7 +683,7 @@ def section_ablation(args, out: Path) -> None:
             assert done is not None
             secs.append(best)
             nfr.append(len(done.frames))
-            retried.append(int(done.quality.get("hom_retried", 0)))
+            retried.append(int(done.quality.hom_retried))
             shape = (gt["height"], gt["width"])
             c_inter.append(corner_error(done.H_to_obs[done.i_inter], np.asarray(gt["H_inter_to_obs"]), shape))
             f0, Hs = gt["H_frame_to_obs"]["first_frame"], gt["H_frame_to_obs"]["H"]

@@ -9,7 +9,8 @@ import pytest
 from textaff_pipeline.io.parquet import row_from_state, tuples_table, write_table
 from textaff_pipeline.quality import DOUBT_RULES, doubt_flags
 from textaff_pipeline.report import doubts_of
-from textaff_pipeline.types import ClipRef, ClipState
+from textaff_pipeline.types import ClipRef, ClipState, Quality
+from textaff_pipeline.vision.curve import CurveParams
 
 R = DOUBT_RULES
 
@@ -23,9 +24,9 @@ def finished_state(**quality) -> ClipState:
     st.heatmap = np.zeros((8, 12), np.float32)
     st.contact_points = np.zeros((5, 2))
     st.trajectory, st.trajectory_t = np.zeros((3, 2)), np.linspace(0, 1, 3)
-    st.traj_params = dict.fromkeys(("x0", "y0", "theta", "a", "psi", "b", "phi"), 0.0) | {"rmse": 0.5}
-    st.quality = {"hom_inliers": [200, 180], "hom_reproj_px": 0.4, "hom_skipped": 0, "track_valid": 1.0,
-                  "flags": ["from_stage"], **quality}
+    st.traj_params, st.traj_rmse = CurveParams(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.5
+    st.quality = Quality(**{"hom_inliers": [200, 180], "hom_reproj_px": 0.4, "hom_skipped": 0, "track_valid": 1.0,
+                            "flags": ["from_stage"], **quality})
     return st
 
 
@@ -48,7 +49,7 @@ def test_the_doubt_marks_are_written_into_the_rows_flags(quality, want):
 
 def test_fit_rmse_is_a_doubt_flag_and_the_report_shows_exactly_the_rows_flags(tmp_path):
     st = finished_state(track_valid=0.1)
-    st.traj_params["rmse"] = R.max_fit_rmse_px * 3
+    st.traj_rmse = R.max_fit_rmse_px * 3
     row = row_from_state(st)
     assert row["flags"] == ["from_stage", "doubt:fit_rmse", "doubt:track_valid"]
     write_table(tuples_table([row]), tmp_path / "s.parquet")  # the flags survive the shard

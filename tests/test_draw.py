@@ -20,7 +20,7 @@ from textaff_pipeline.config import RunConfig
 from textaff_pipeline.io.debug import (NUMBERS_FILE, PANEL_FILES, DebugPolicy, contact_in_window,
                                        render_clip_debug, write_clip_debug)
 from textaff_pipeline.synth import random_spec, render_clip, rle_decode
-from textaff_pipeline.types import Box, ClipRef, ClipState, ErrorRecord
+from textaff_pipeline.types import Box, ClipRef, ClipState, ErrorRecord, Quality
 from textaff_pipeline.vision.contact import region_points, render_heatmap
 from textaff_pipeline.vision.curve import CurveParams, curve_points
 from textaff_pipeline.vision.homography import corner_error
@@ -74,11 +74,12 @@ def gt_clip(request, tmp_path_factory):
     obs_pts = region_points(rle_decode(gt["contact_mask_obs"]))  # (N, 2)
     st.contact_points = obs_pts
     st.heatmap = render_heatmap(obs_pts, (spec.width, spec.height), 6.0)
-    st.quality = {"contact_centroid_inter": gt["contact_centroid_inter"],
-                  "contact_centroid_obs": gt["contact_centroid_obs"], "contact_pixels": gt["contact_n_pixels"]}
+    st.contact_centroid_inter = np.asarray(gt["contact_centroid_inter"], dtype=np.float64)
+    st.contact_centroid_obs = np.asarray(gt["contact_centroid_obs"], dtype=np.float64)
+    st.quality = Quality(contact_pixels=gt["contact_n_pixels"])
     st.trajectory = np.asarray(gt["trajectory"]["obs"])
     st.trajectory_t = np.asarray(gt["trajectory"]["t"])
-    st.traj_params = {**gt["trajectory_params"], "rmse": 0.0}
+    st.traj_params, st.traj_rmse = CurveParams(**gt["trajectory_params"]), 0.0
     return clip, st
 
 

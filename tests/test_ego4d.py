@@ -154,14 +154,14 @@ def test_annotated_boxes_replace_the_detectors_on_critical_frames_only():
     assert np.allclose(np.add(hands["right"].box.center, hands["right"].offset), got.objects[0].box.center)
     # the check of the detector on that frame: its active object is the object of change (IoU 0.71)
     q = st.quality
-    assert q["annot_frames"] == 1
-    assert q["annot_object_iou"] == pytest.approx((25 * 30) / (2 * 900 - 25 * 30))
-    assert q["annot_active_match"] is True
-    assert q["annot_hand_iou"] == pytest.approx(0.5 * (1.0 + 0.0))  # right: the same box; left: none found
+    assert q.annot_frames == 1
+    assert q.annot_object_iou == pytest.approx((25 * 30) / (2 * 900 - 25 * 30))
+    assert q.annot_active_match is True
+    assert q.annot_hand_iou == pytest.approx(0.5 * (1.0 + 0.0))  # right: the same box; left: none found
     # no annotation among the sampled frames: the detector's everywhere, figures null
     st2 = _state_with([other], [10], ab.encode_frames(frames))
     assert ab.apply(st2, 0.5, 0.5) == 0 and st2.detections == [other]
-    assert st2.quality["annot_frames"] == 0 and st2.quality["annot_object_iou"] is None
+    assert st2.quality.annot_frames == 0 and st2.quality.annot_object_iou is None
 
 
 # ------------------------------------------------------------------ readers of schema v1 shards

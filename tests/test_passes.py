@@ -15,6 +15,8 @@ failed in the cpu pass and reported in the unit's final errors.
 
 from __future__ import annotations
 
+import dataclasses
+
 import csv
 import json
 import os
@@ -45,7 +47,8 @@ from textaff_pipeline.passes import (ALL, CPU, GPU, SAVED_SCHEMA, mask_from_runs
 from textaff_pipeline.state import load_run_config
 from textaff_pipeline.state import Unit, done_units, pending_units, read_errors, read_tuples, run_status
 from textaff_pipeline.synth import read_ground_truth
-from textaff_pipeline.types import Box, ClipRef, ClipState, DetObject, FrameDetections, Hand
+from textaff_pipeline.vision.curve import CurveParams
+from textaff_pipeline.types import Box, ClipRef, ClipState, DetObject, FrameDetections, Hand, Quality
 from textaff_pipeline.vision.links import LinkResult
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,8 +85,12 @@ def _state(rng: np.random.Generator) -> ClipState:
     st.contact_points = rng.normal(size=(16, 2)).astype(np.float64)
     st.heatmap = rng.random((40, 60)).astype(np.float32)
     st.track_inter = rng.normal(size=(3, 8, 2))
-    st.quality = {"hom_inliers": [150, 144], "hom_refined": True, "hom_reproj_px": 0.25, "gmm_loglik": float("nan"),
-                  "contact_centroid_inter": [20.5, 21.0], "flags": ["refined"], "detect_source": "file"}
+    st.quality = Quality(hom_inliers=[150, 144], hom_refined=True, hom_reproj_px=0.25, gmm_loglik=float("nan"),
+                         flags=["refined"], detect_source="file")
+    st.contact_centroid_inter = np.array([20.5, 21.0])
+    st.contact_centroid_obs = np.array([22.25, 19.5])
+    st.traj_params = CurveParams(1.0, 2.0, 0.3, 4.0, 0.5, 6.0, -0.7)
+    st.traj_rmse = 0.125
     return st
 
 
@@ -96,8 +103,10 @@ def test_saved_state_comes_back_field_for_field(tmp_path):
     assert back.frames == [] and back.grays == []  # decoded again by the gpu pass
     for f in ("interaction", "tool", "classify_source", "frame_indices", "frame_times", "native_size",
               "i_obs", "i_inter", "i_end", "detections", "hand_box", "object_box", "tool_box",
-              "trajectory", "trajectory_t", "traj_params"):
+              "trajectory", "trajectory_t", "traj_params", "traj_rmse"):
         assert getattr(back, f) == getattr(st, f), f
+    np.testing.assert_array_equal(back.contact_centroid_inter, st.contact_centroid_inter)
+    np.testing.assert_array_equal(back.contact_centroid_obs, st.contact_centroid_obs)
     assert sorted(back.H_to_obs) == sorted(st.H_to_obs)
     for k, H in st.H_to_obs.items():
         np.testing.assert_array_equal(back.H_to_obs[k], H)
@@ -110,9 +119,8 @@ def test_saved_state_comes_back_field_for_field(tmp_path):
     # the heatmap keeps what the row stores: the same 8-bit PNG, within half a level of the floats
     assert encode_heatmap(back.heatmap) == encode_heatmap(st.heatmap)
     assert np.abs(back.heatmap - st.heatmap).max() <= 0.5 / 255 + 1e-6
-    assert back.quality["hom_inliers"] == [150, 144] and np.isnan(back.quality["gmm_loglik"])
-    assert {k: v for k, v in back.quality.items() if k != "gmm_loglik"} == \
-        {k: v for k, v in st.quality.items() if k != "gmm_loglik"}
+    assert back.quality.hom_inliers == [150, 144] and np.isnan(back.quality.gmm_loglik)
+    assert dataclasses.replace(back.quality, gmm_loglik=0.0) == dataclasses.replace(st.quality, gmm_loglik=0.0)
     with pytest.raises(ValueError, match="restored for clip"):
         restore_state(row, ClipRef("other", "local", "v1", "/x", "n", (), 0.0, 1.0), 0)
 

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from .vision.curve import CurveParams
+
 
 @dataclass(frozen=True)
 class Box:
@@ -127,6 +129,39 @@ class ClipError(Exception):
 
 
 @dataclass
+class Quality:
+    """A clip's quality figures, filled by the stages. The fields marked (column) are the tuple
+    schema's quality columns of the same name (io/parquet.py writes them); the others go to the
+    debug outputs only."""
+
+    frames_sampled: int = 0  # frames
+    detect_source: str | None = None  # (column) detect: the detections' origin ("file", "hands", ...)
+    hand_side: str | None = None  # detect: the interacting hand's side
+    annot_frames: int = 0  # (column) sampled frames with the annotators' boxes (vision/annotated_boxes.py)
+    annot_hand_iou: float | None = None  # (column)
+    annot_object_iou: float | None = None  # (column)
+    annot_active_match: bool | None = None  # (column)
+    hom_inliers: list[int] = field(default_factory=list)  # (column) inliers of each link F_inter -> F_obs
+    hom_refined: bool = False  # (column)
+    hom_reproj_px: float = float("nan")  # (column)
+    hom_skipped: int = 0  # (column)
+    hom_retried: int = 0  # flow links retried with features
+    contact_pixels: int = 0  # (column)
+    gmm_components: int = 0  # (column)
+    gmm_loglik: float = float("nan")  # (column)
+    track_points: int = 0  # (column)
+    track_valid: float = 0.0  # (column)
+    track_moving: int = 0  # points that moved in F_obs (and went where the guide took them)
+    track_from_hand: int = 0  # window frames placed by the guide alone
+    track_hand_px: float | None = None  # median gap between the points' and the guide's contact point
+    flags: list[str] = field(default_factory=list)  # (column) the stages' flags (quality.py adds doubt: ones)
+
+    def flag(self, name: str) -> None:
+        if name not in self.flags:
+            self.flags.append(name)
+
+
+@dataclass
 class ClipState:
     """Carried from stage to stage for one clip. Each stage fills its own fields."""
 
@@ -159,13 +194,16 @@ class ClipState:
     contact_points_inter: np.ndarray | None = None  # (N, 2) in F_inter
     contact_points: np.ndarray | None = None  # (N, 2) in F_obs
     heatmap: np.ndarray | None = None  # (H, W) float32 in [0, 1], in F_obs
+    contact_centroid_inter: np.ndarray | None = None  # (2,) mean of the contact region, F_inter pixels
+    contact_centroid_obs: np.ndarray | None = None  # (2,) the same carried into F_obs
     # track
     track_inter: np.ndarray | None = None  # (T, N, 2) tracked object points in each window frame's own pixels
     trajectory: np.ndarray | None = None  # (T, 2) projected into F_obs
     trajectory_t: np.ndarray | None = None  # (T,) in [0, 1]
     # fit
-    traj_params: dict[str, float] | None = None
-    quality: dict[str, Any] = field(default_factory=dict)
+    traj_params: CurveParams | None = None
+    traj_rmse: float | None = None  # pixels: the fitted curve against the trajectory
+    quality: Quality = field(default_factory=lambda: Quality())
     timings: dict[str, float] = field(default_factory=dict)
 
     @property

@@ -29,12 +29,13 @@ file is written atomically. This module reads the run folder through state.py, n
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -43,7 +44,7 @@ from .. import draw
 from ..config import RunConfig
 from ..state import load_run_config
 from ..types import Box, ClipState, ErrorRecord
-from ..vision.curve import CurveParams, curve_points
+from ..vision.curve import PARAM_NAMES, CurveParams, curve_points
 from ..vision.handpose import interacting_hand
 from ..vision.homography import image_corners, project_points
 from ..vision.links import (FEATURES, FlowFrame, LinkResult, detect_features, estimate_flow, estimate_from_features,
@@ -163,15 +164,21 @@ def corner_shift(H: np.ndarray, shape: tuple[int, int]) -> float:
     return float(np.max(d)) if np.all(np.isfinite(d)) else float("inf")
 
 
-def fitted_curve(params: dict[str, float] | None, n: int = CURVE_SAMPLES) -> np.ndarray | None:
-    """The fitted f(t) at n times in [0, 1] from a traj_params dict. -> (n, 2) or None"""
-    if not params:
+def fitted_curve(params: CurveParams | Mapping[str, float] | None, n: int = CURVE_SAMPLES) -> np.ndarray | None:
+    """The fitted f(t) at n times in [0, 1], from CurveParams or a mapping with their names
+    (a row's traj_* columns without the prefix). -> (n, 2) or None"""
+    if params is None:
         return None
-    try:
-        p = CurveParams(*(float(params[k]) for k in ("x0", "y0", "theta", "a", "psi", "b", "phi")))
-    except (KeyError, TypeError, ValueError):
-        return None
-    return curve_points(p, np.linspace(0.0, 1.0, n))
+    if not isinstance(params, CurveParams):
+        try:
+            params = CurveParams(*(float(params[k]) for k in PARAM_NAMES))
+        except (KeyError, TypeError, ValueError):
+            return None
+    return curve_points(params, np.linspace(0.0, 1.0, n))
+
+
+def _xy(v: np.ndarray | None) -> list[float] | None:
+    return None if v is None else [float(x) for x in np.asarray(v).reshape(-1)]
 
 
 def _has_frame(state: ClipState, k: int) -> bool:
@@ -239,11 +246,11 @@ def _panel_inter(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
         raise _Skip("no frames decoded")
     q = state.quality
     hand_mask = getattr(state, "hand_mask", None)  # the segmenter's mask, when the stage keeps it
-    centroid = q.get("contact_centroid_inter")
+    centroid = _xy(state.contact_centroid_inter)
     hand = interacting_hand(state)  # with a hand model's landmarks, when the detector gave them
     lines = [f"{state.ref.clip_id}  F_inter (frame {_frame_index(state, k)})",
              f"{state.interaction or '?'}{' / ' + state.tool if state.tool else ''}  "
-             f"contact px {q.get('contact_pixels', '-')}"]
+             f"contact px {q.contact_pixels}"]
     out.images["inter.png"] = draw.draw_inter(
         state.frames[k], hand_mask=hand_mask, contact_mask=state.contact_mask, hand_box=state.hand_box,
         object_box=state.object_box, tool_box=state.tool_box, contact_centroid=centroid, lines=lines,
@@ -329,8 +336,8 @@ def _panel_chain(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     links = [draw.ChainLink(lk.pos_a, lk.pos_b, lk.kind, int(lk.n_inliers), bool(lk.ok)) for lk in (stored or [])]
     q = state.quality
     lines = [f"homography chain  positions {state.i_obs}..{state.i_end}, reached {len(positions)}, "
-             f"skipped {q.get('hom_skipped', '-')}, refined {q.get('hom_refined', '-')}, "
-             f"reproj {_fmt(q.get('hom_reproj_px'))} px"]
+             f"skipped {q.hom_skipped}, refined {q.hom_refined}, "
+             f"reproj {_fmt(q.hom_reproj_px)} px"]
     if not stored:
         lines.append("(per-link figures: not kept by the homography stage)")
     out.images["chain.png"] = draw.draw_chain(positions, shifts, links, i_obs=state.i_obs, i_inter=state.i_inter,
@@ -341,8 +348,8 @@ def _panel_chain(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
         "unreached_positions": [k for k in range(state.i_obs, state.i_end + 1) if k not in state.H_to_obs],
         "corner_shift_px": dict(zip(positions, shifts)),
         "H_inter_to_obs": None if H_inter is None else np.asarray(H_inter).tolist(),
-        "inliers": q.get("hom_inliers"), "refined": q.get("hom_refined"),
-        "reproj_px": q.get("hom_reproj_px"), "skipped": q.get("hom_skipped"),
+        "inliers": q.hom_inliers, "refined": q.hom_refined,
+        "reproj_px": q.hom_reproj_px, "skipped": q.hom_skipped,
         "links": [_link_dict(lk) for lk in stored] if stored else None,
     }
 
@@ -362,13 +369,13 @@ def _panel_obs(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     H_inter = state.H_to_obs.get(state.i_inter)
     obj_obs, hand_obs = _box_into(state.object_box, H_inter), _box_into(state.hand_box, H_inter)
     curve = fitted_curve(state.traj_params)
-    p = state.traj_params or {}
+
     n_track = 0 if state.trajectory is None else len(state.trajectory)
     lines = [f"{state.ref.clip_id}  F_obs (frame {_frame_index(state, k)})  \"{state.ref.narration}\"",
-             f"gmm k={q.get('gmm_components', '-')}  track {n_track} pts  fit rmse {_fmt(p.get('rmse'))} px"]
+             f"gmm k={q.gmm_components}  track {n_track} pts  fit rmse {_fmt(state.traj_rmse)} px"]
     out.images["obs.png"] = draw.draw_obs(
         state.frames[k], heatmap=state.heatmap, contact_points=state.contact_points,
-        contact_centroid=q.get("contact_centroid_obs"), trajectory=state.trajectory, curve=curve,
+        contact_centroid=_xy(state.contact_centroid_obs), trajectory=state.trajectory, curve=curve,
         object_box=obj_obs, hand_box=hand_obs, lines=lines)
     heat_peak = None
     if state.heatmap is not None:
@@ -378,11 +385,12 @@ def _panel_obs(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     out.numbers["obs"] = {
         "position": k, "frame": _frame_index(state, k),
         "object_box_obs": obj_obs, "hand_box_obs": hand_obs,
-        "contact_centroid_obs": q.get("contact_centroid_obs"),
+        "contact_centroid_obs": _xy(state.contact_centroid_obs),
         "contact_points": state.contact_points, "heatmap_peak_xy": heat_peak,
-        "gmm_components": q.get("gmm_components"), "gmm_loglik": q.get("gmm_loglik"),
+        "gmm_components": q.gmm_components, "gmm_loglik": q.gmm_loglik,
         "trajectory": state.trajectory, "trajectory_t": state.trajectory_t,
-        "fit": state.traj_params, "curve_start": None if curve is None else curve[0],
+        "fit": None if state.traj_params is None else {**dataclasses.asdict(state.traj_params), "rmse": state.traj_rmse},
+        "curve_start": None if curve is None else curve[0],
         "curve_end": None if curve is None else curve[-1],
     }
 
@@ -423,8 +431,8 @@ def _panel_track(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     labels = [f"pos {ti + j}  +{state.frame_times[ti + j] - state.ref.t_inter:.2f}s"
               if ti + j < len(state.frame_times) else f"pos {ti + j}" for j in range(len(frames))]
     q = state.quality
-    lines = [f"tracking window: {len(frames)} frames, {q.get('track_points', '-')} points, "
-             f"valid {_fmt(q.get('track_valid'))}"]
+    lines = [f"tracking window: {len(frames)} frames, {q.track_points} points, "
+             f"valid {_fmt(q.track_valid)}"]
     if pts is None and state.trajectory is None:
         lines.append("(no track kept: the track stage did not run or did not finish)")
     out.images["track_strip.png"] = draw.draw_track_strip(frames, contact, points=pts, labels=labels,
@@ -432,7 +440,7 @@ def _panel_track(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
     out.numbers["track"] = {
         "positions": [ti, te], "contact_in_frames": contact,
         "n_points": None if pts is None else int(pts.shape[1]),
-        "track_points": q.get("track_points"), "track_valid": q.get("track_valid"),
+        "track_points": q.track_points, "track_valid": q.track_valid,
     }
 
 
@@ -451,7 +459,8 @@ def _summary(state: ClipState, error: ErrorRecord | None) -> dict[str, Any]:
         "frames": {"n": len(state.frames), "i_obs": state.i_obs, "i_inter": state.i_inter, "i_end": state.i_end,
                    "indices": list(state.frame_indices), "times": list(state.frame_times),
                    "size": list(state.image_size) if state.frames else None},
-        "quality": dict(state.quality),
+        "quality": {**dataclasses.asdict(state.quality), "contact_centroid_inter": _xy(state.contact_centroid_inter),
+                    "contact_centroid_obs": _xy(state.contact_centroid_obs)},
     }
 
 
@@ -490,7 +499,6 @@ def write_clip_debug(run_dir: Path, state: ClipState, error: ErrorRecord | None,
     return it. cfg defaults to the run's own config (config.yaml)."""
     run_dir = Path(run_dir)
     if cfg is None:
-
         cfg, _ = load_run_config(RunLayout(run_dir))
     dbg = render_clip_debug(state, error, cfg, link)
     folder = debug_dir(run_dir, state.ref.clip_id)

@@ -159,7 +159,7 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
     ref = state.ref
     p = state.traj_params
     q = state.quality
-    if state.heatmap is None or p is None or state.trajectory is None:
+    if state.heatmap is None or p is None or state.trajectory is None or state.traj_rmse is None:
         raise ValueError(f"clip {ref.clip_id}: row_from_state called before the labels were computed")
     w, h = state.image_size
     row = {
@@ -186,30 +186,30 @@ def row_from_state(state: ClipState) -> dict[str, Any]:
         "hand_box_obs": _box_obs(state.hand_box, state.H_to_obs.get(state.i_inter)),
         "trajectory": _pts(state.trajectory),
         "trajectory_t": np.asarray(state.trajectory_t, dtype=np.float32).tolist(),
-        "traj_x0": p["x0"],
-        "traj_y0": p["y0"],
-        "traj_theta": p["theta"],
-        "traj_a": p["a"],
-        "traj_psi": p["psi"],
-        "traj_b": p["b"],
-        "traj_phi": p["phi"],
-        "traj_rmse": p["rmse"],
-        "hom_inliers": [int(v) for v in q.get("hom_inliers", [])],
-        "hom_refined": bool(q.get("hom_refined", False)),
-        "hom_reproj_px": float(q.get("hom_reproj_px", float("nan"))),
-        "hom_skipped": int(q.get("hom_skipped", 0)),
-        "gmm_components": int(q.get("gmm_components", 0)),
-        "gmm_loglik": float(q.get("gmm_loglik", float("nan"))),
-        "contact_pixels": int(q.get("contact_pixels", 0)),
-        "track_points": int(q.get("track_points", 0)),
-        "track_valid": float(q.get("track_valid", 0.0)),
-        "annot_frames": int(q.get("annot_frames") or 0),
-        "annot_hand_iou": q.get("annot_hand_iou"),
-        "annot_object_iou": q.get("annot_object_iou"),
-        "annot_active_match": q.get("annot_active_match"),
-        "flags": [str(f) for f in q.get("flags", [])],
+        "traj_x0": float(p.x0),
+        "traj_y0": float(p.y0),
+        "traj_theta": float(p.theta),
+        "traj_a": float(p.a),
+        "traj_psi": float(p.psi),
+        "traj_b": float(p.b),
+        "traj_phi": float(p.phi),
+        "traj_rmse": float(state.traj_rmse),
+        "hom_inliers": [int(v) for v in q.hom_inliers],
+        "hom_refined": bool(q.hom_refined),
+        "hom_reproj_px": float(q.hom_reproj_px),
+        "hom_skipped": int(q.hom_skipped),
+        "gmm_components": int(q.gmm_components),
+        "gmm_loglik": float(q.gmm_loglik),
+        "contact_pixels": int(q.contact_pixels),
+        "track_points": int(q.track_points),
+        "track_valid": float(q.track_valid),
+        "annot_frames": int(q.annot_frames),
+        "annot_hand_iou": q.annot_hand_iou,
+        "annot_object_iou": q.annot_object_iou,
+        "annot_active_match": q.annot_active_match,
+        "flags": [str(f) for f in q.flags],
         "classify_source": state.classify_source,
-        "detect_source": q.get("detect_source"),
+        "detect_source": q.detect_source,
         "schema_version": SCHEMA_VERSION,
     }
     row["flags"] = with_doubt_flags(row["flags"], row)  # quality.py: the report's doubtful marks

@@ -88,7 +88,7 @@ class ContactStage:
         state.hand_mask = region_src
         region = contact_region(region_src, state.object_box, cfg.box_pad_px)  # (H, W) bool
         n = int(region.sum())
-        state.quality["contact_pixels"] = n
+        state.quality.contact_pixels = n
         if n < cfg.min_pixels:
             raise ClipError("no_contact_region", f"hand/tool mask ∩ object box has {n} pixels "
                             f"(< contact.min_pixels = {cfg.min_pixels})")
@@ -98,14 +98,14 @@ class ContactStage:
         moved = object_moved_to_obs(state, H, cfg.moved_frac) if cfg.follow_object else None
         if moved is not None:  # the object was elsewhere in F_obs: the contact goes with it
             H = moved @ H
-            state.quality["flags"] = list(state.quality.get("flags", [])) + ["contact_follows_object"]
+            state.quality.flag("contact_follows_object")
         res = contact_heatmap(pts, H, state.image_size, cfg, state.seed)
         state.contact_mask = region
         state.contact_points_inter = pts
         state.contact_points = res.samples
         state.heatmap = res.heatmap
-        state.quality["contact_centroid_obs"] = [float(v) for v in res.centroid]
-        state.quality["contact_centroid_inter"] = [float(xs.mean()), float(ys.mean())]
-        state.quality["gmm_components"] = int(res.n_components)
-        state.quality["gmm_loglik"] = float(res.mean_log_likelihood)
+        state.contact_centroid_obs = np.asarray(res.centroid, dtype=np.float64).reshape(2)
+        state.contact_centroid_inter = np.array([xs.mean(), ys.mean()], dtype=np.float64)  # (2,)
+        state.quality.gmm_components = int(res.n_components)
+        state.quality.gmm_loglik = float(res.mean_log_likelihood)
         return state

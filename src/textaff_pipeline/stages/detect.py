@@ -122,6 +122,6 @@ class DetectStage:
         if state.interaction == "tool":
             tool = held_tool(state.detections[state.i_inter], pair, self.cfg.object_threshold)
             state.tool_box = None if tool is None else tool.box
-        state.quality["detect_source"] = backend
-        state.quality["hand_side"] = pair.hand.side
+        state.quality.detect_source = backend
+        state.quality.hand_side = pair.hand.side
         return state

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Sequence
 
 from ..types import ClipError, ClipRef, ClipState
-from ..vision.curve import PARAM_NAMES
 from ..vision.fit import fit_curve
 from .base import StageContext
 
@@ -25,7 +24,6 @@ class FitStage:
         res = fit_curve(state.trajectory_t, state.trajectory, self.cfg, state.seed, size=state.image_size)
         if not res.success:
             raise ClipError("fit_failed", f"curve fit did not converge (rmse {res.rmse:.2f} px)")
-        params = {n: float(v) for n, v in zip(PARAM_NAMES, res.params.as_array())}
-        params["rmse"] = float(res.rmse)
-        state.traj_params = params
+        state.traj_params = res.params  # CurveParams
+        state.traj_rmse = float(res.rmse)
         return state

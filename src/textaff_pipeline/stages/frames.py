@@ -64,5 +64,5 @@ class FramesStage:
         state.frame_indices = list(got.indices)
         state.frame_times = list(got.times)
         state.i_obs, state.i_inter, state.i_end = i_obs, i_inter, i_end
-        state.quality["frames_sampled"] = len(times)
+        state.quality.frames_sampled = len(times)
         return state

@@ -39,14 +39,14 @@ class HomographyStage:
         state.hom_links = list(chain.links)
         # figures of the links that carry F_inter -> F_obs (the obs-span chain and its refinement)
         obs_links = [ln for ln in chain.links if ln.kind in ("chain", "refine") and ln.ok]
-        state.quality["hom_inliers"] = [int(ln.n_inliers) for ln in obs_links]
-        state.quality["hom_skipped"] = len(chain.skipped)
-        state.quality["hom_refined"] = bool(chain.refined)
+        state.quality.hom_inliers = [int(ln.n_inliers) for ln in obs_links]
+        state.quality.hom_skipped = len(chain.skipped)
+        state.quality.hom_refined = bool(chain.refined)
         # broken flow links retried with features (each costs a feature detection or two)
-        state.quality["hom_retried"] = sum(1 for ln in chain.links if ln.method == "flow" and not ln.ok) \
+        state.quality.hom_retried = sum(1 for ln in chain.links if ln.method == "flow" and not ln.ok) \
             if cfg.flow_fallback else 0
         if obs_links:
-            state.quality["hom_reproj_px"] = float(obs_links[-1].inlier_rmse)
+            state.quality.hom_reproj_px = float(obs_links[-1].inlier_rmse)
         if not chain.ok or state.i_inter not in chain.H_to_obs:
             raise ClipError("homography_failed", chain.reason or "F_inter could not be mapped into F_obs")
         state.H_to_obs = chain.H_to_obs

@@ -170,10 +170,10 @@ class TrackStage:
             # them (background the box also covers, and points the fingers dragged, did not)
             moving &= _follows(tracks, visible, guess, cfg.guide_tol_frac * self._guide_scale(state, hand))
         keep = moving if int(moving.sum()) >= cfg.min_points else np.ones_like(moving)
-        anchor = np.asarray(state.quality["contact_centroid_inter"], dtype=np.float64)  # (2,) in F_inter
+        assert state.contact_centroid_inter is not None  # the contact stage's
+        anchor = np.asarray(state.contact_centroid_inter, dtype=np.float64)  # (2,) in F_inter
         anchor_obs = project_points(state.H_to_obs[ti], anchor[None])[0]  # (2,) in F_obs
         cp, valid = contact_point_motion(tr_obs[:, keep], vis_obs[:, keep], anchor_obs)  # (T, 2), (T,)
-        flags = list(state.quality.get("flags", []))
         from_hand = 0
         if motions is not None:
             by_hand = np.full((T, 2), np.nan)  # (T, 2) the anchor carried by the hand, in F_obs
@@ -184,22 +184,20 @@ class TrackStage:
             scale = self._guide_scale(state, hand)
             if both[1:].any():
                 gap = float(np.median(np.linalg.norm(cp[both] - by_hand[both], axis=1)))
-                state.quality["track_hand_px"] = gap
+                state.quality.track_hand_px = gap
                 if gap > cfg.guide_tol_frac * scale:
-                    flags.append("track_guide_disagree")
+                    state.quality.flag("track_guide_disagree")
             fill = ~valid & np.isfinite(by_hand).all(axis=1)
             cp[fill], valid = by_hand[fill], valid | fill
             from_hand = int(fill.sum())
             if from_hand > (T - 1) / 2:
-                flags.append("track_guide_only")
+                state.quality.flag("track_guide_only")
         out = cp[valid]
         ts = [(state.frame_times[ti + j] - state.ref.t_inter) / self.window for j in range(T) if valid[j]]
-        state.quality["track_moving"] = int(moving.sum())
-        state.quality["track_points"] = int(len(pts0))
-        state.quality["track_valid"] = float(len(out) / max(1, T))
-        state.quality["track_from_hand"] = from_hand
-        if flags:
-            state.quality["flags"] = flags
+        state.quality.track_moving = int(moving.sum())
+        state.quality.track_points = int(len(pts0))
+        state.quality.track_valid = float(len(out) / max(1, T))
+        state.quality.track_from_hand = from_hand
         if len(out) < max(3, cfg.min_points // 2):
             raise ClipError("track_failed", f"contact point recovered in {len(out)}/{T} frames")
         state.trajectory = np.asarray(out, dtype=np.float64)  # (T', 2) pixels of F_obs

@@ -15,7 +15,7 @@ change; elsewhere hands are in no contact.
 
 `apply(state, ...)`: on the sampled frames that carry annotations the detector's detections are
 replaced by the annotators' (the detector's own are compared first); other frames keep the
-detector's. The comparison goes to `state.quality` and so to the tuple's quality columns:
+detector's. The comparison goes to `state.quality` (types.Quality) and so to the tuple's quality columns:
   annot_frames        sampled frames with annotators' boxes
   annot_hand_iou      mean IoU of the detector's best hand of each annotated side (0 when it
                       found none) with the annotated hand
@@ -158,5 +158,6 @@ def apply(state: ClipState, hand_threshold: float, object_threshold: float) -> i
             ann = FrameDetections(state.detections[k].frame, ann.hands, ann.objects)
             checks.append(check_frame(state.detections[k], ann, af, hand_threshold, object_threshold))
             state.detections[k] = ann
-    state.quality.update(summarize(checks))
+    for name, value in summarize(checks).items():
+        setattr(state.quality, name, value)
     return len(checks)
