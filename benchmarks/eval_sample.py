@@ -41,7 +41,8 @@ def main() -> None:
             times = ["--times", "critical"] if layout == "ego4d" else []
             subprocess.run([sys.executable, "-m", "textaff_pipeline.cli", "build", str(root), "--source", layout,
                             "--out", str(run), *times], check=True)
-        gold = write_annotations(annotations_from_ground_truth(root, seed=args.seed), run / "eval" / "gold-annotations.jsonl")
+        gold = write_annotations(annotations_from_ground_truth(root, seed=args.seed),
+                                 run / "eval" / "gold-annotations.jsonl")
         report = evaluate_files([run], gold, names=[f"pipeline ({layout})"])
         paths = write_report(report, run / "eval")
         print(f"\n==== {layout}: {paths['md']}\n")

@@ -108,7 +108,8 @@ def main() -> None:
         ("hands video x1.5 lite", dict(mode="video", upscale=1.5)),
         ("hands image x1.5 full", dict(mode="image", upscale=1.5, model_complexity=1)),
     ]
-    print("| finder | set | found / IoU>=0.5 / drawn | mean IoU where found | per frame (R/L IoU>=0.5, r/l below, . missed) | ms/frame |")
+    print("| finder | set | found / IoU>=0.5 / drawn | mean IoU where found "
+          "| per frame (R/L IoU>=0.5, r/l below, . missed) | ms/frame |")
     print("|---|---|---|---|---|---|")
     for name, opts in variants + [("colour detector (offline)", None)]:
         for sname, (frames, truth) in sets.items():

@@ -610,8 +610,9 @@ def section_scaling(args, out: Path) -> None:
             note = "" if d["ok"] else f" (failed: {d['error']})"
             alt = (f"{r['cpu_s']:.3f} | {r['peak_rss_mb'] - r['rss_before_mb']:.0f}" if isinstance(r, dict)
                    else f"{r} | -")
-            print(f"| {size} | {d['span_s']:.1f} | {d['frames_sampled']} | {d['frames_decoded']} | {d['cpu_s']:.3f}{note} "
-                  f"| {d['frames_s']:.3f} | {d['homography_s']:.3f} | {d['decode_only_s']:.3f} | {d['peak_rss_mb']:.0f} "
+            print(f"| {size} | {d['span_s']:.1f} | {d['frames_sampled']} | {d['frames_decoded']} "
+                  f"| {d['cpu_s']:.3f}{note} | {d['frames_s']:.3f} | {d['homography_s']:.3f} "
+                  f"| {d['decode_only_s']:.3f} | {d['peak_rss_mb']:.0f} "
                   f"| {d['peak_rss_mb'] - d['rss_before_mb']:.0f} | {alt} |", flush=True)
 
 
@@ -760,7 +761,8 @@ def main() -> None:
         return
     if args.child_decode:
         out_size = (load_config(None, {}).frames.width, load_config(None, {}).frames.height)
-        print(json.dumps(child_decode_resized(Path(args.child_decode[0]), args.child_decode[1], out_size, args.repeats)))
+        print(json.dumps(child_decode_resized(Path(args.child_decode[0]), args.child_decode[1], out_size,
+                                              args.repeats)))
         return
     args.sizes = [s for s in args.sizes.split(",") if s]
     unknown = [s for s in args.sizes if s not in SIZES]

@@ -45,7 +45,8 @@ def heat_moments(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_ann(clip_id="c1", contact=None, t=None, traj=None, **kw) -> Annotation:
-    contact = np.array([[200, 120], [210, 118], [205, 130], [198, 126], [212, 125]], float) if contact is None else contact
+    contact = (np.array([[200, 120], [210, 118], [205, 130], [198, 126], [212, 125]], float) if contact is None
+               else contact)
     t = np.linspace(0, 1, 6) if t is None else t
     traj = np.stack([205 + 40 * t, 125 - 20 * t], axis=1) if traj is None else traj
     base = dict(clip_id=clip_id, width=SIZE[0], height=SIZE[1], interaction="hand", tool=None,

@@ -182,7 +182,8 @@ def install_fake_doh(monkeypatch, repo: Path, scene: dict) -> dict:
     cfg = types.SimpleNamespace(
         PIXEL_MEANS=np.array([[[102.9801, 115.9465, 122.7717]]]), POOLING_MODE="crop", CUDA=False,
         TEST=types.SimpleNamespace(SCALES=(600,), MAX_SIZE=1000, NMS=0.3, BBOX_REG=True),
-        TRAIN=types.SimpleNamespace(BBOX_NORMALIZE_STDS=(0.1, 0.1, 0.2, 0.2), BBOX_NORMALIZE_MEANS=(0.0, 0.0, 0.0, 0.0)),
+        TRAIN=types.SimpleNamespace(BBOX_NORMALIZE_STDS=(0.1, 0.1, 0.2, 0.2),
+                                    BBOX_NORMALIZE_MEANS=(0.0, 0.0, 0.0, 0.0)),
     )
 
     class FakeResnet:

@@ -14,12 +14,13 @@ from textaff_pipeline.backends.detections_io import (
 )
 from textaff_pipeline.types import Box, ClipError, DetObject, FrameDetections, Hand
 
-GOOD = """\
-{"frame": 12, "hands": [{"box": [10, 20, 110, 220], "score": 0.9, "side": "right", "state": "portable", "offset": [30.5, -4]}], "objects": [{"box": [120, 40, 200, 160], "score": 0.8}]}
-
-{"frame": 3, "hands": [{"box": [0, 0, 5, 5], "score": 0.4, "side": "left", "state": "none"}]}
-{"frame": 40, "hands": [], "objects": []}
-"""
+GOOD = (
+    '{"frame": 12, "hands": [{"box": [10, 20, 110, 220], "score": 0.9, "side": "right", "state": "portable", '
+    '"offset": [30.5, -4]}], "objects": [{"box": [120, 40, 200, 160], "score": 0.8}]}\n'
+    '\n'
+    '{"frame": 3, "hands": [{"box": [0, 0, 5, 5], "score": 0.4, "side": "left", "state": "none"}]}\n'
+    '{"frame": 40, "hands": [], "objects": []}\n'
+)
 
 
 def write(tmp_path, text: str, name: str = "v.jsonl"):

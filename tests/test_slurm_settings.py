@@ -165,7 +165,8 @@ def test_passes_split_at_the_first_gpu_stage():
 
 def test_executor_settings_load_and_stay_out_of_the_config_hash(tmp_path):
     p = tmp_path / "cluster.yaml"
-    p.write_text("executor:\n  kind: slurm\n  retries: 2\n  slurm:\n    partition: gpu\n    setup: [module load cuda]\n")
+    p.write_text("executor:\n  kind: slurm\n  retries: 2\n"
+                 "  slurm:\n    partition: gpu\n    setup: [module load cuda]\n")
     ecfg = load_executor_config(p, {"slurm.time_min": 45})
     assert (ecfg.kind, ecfg.retries, ecfg.slurm.partition, ecfg.slurm.time_min) == ("slurm", 2, "gpu", 45)
     assert ecfg.slurm.setup == ("module load cuda",)

@@ -53,7 +53,8 @@ def epic_copy(tmp_path: Path) -> Path:
 
 def test_registry_and_protocol(tmp_path):
     assert {"epic", "ego4d", "local"} <= set(source_names())
-    assert get_source("epic") is EpicSource and get_source("ego4d") is Ego4DSource and get_source("local") is LocalSource
+    assert (get_source("epic") is EpicSource and get_source("ego4d") is Ego4DSource
+            and get_source("local") is LocalSource)
     assert isinstance(EpicSource(EPIC), Source)
     with pytest.raises(SourceError, match="unknown source 'nope'"):
         get_source("nope")
@@ -90,10 +91,12 @@ def test_epic_subset_clips_sorted_with_context_and_fps():
         assert c.context == tuple(prev[-2:])
         prev.append(r["narration"])
         assert (c.video_id, c.narration, c.verb, c.noun) == (r["video_id"], r["narration"], r["verb"], r["noun"])
-        assert c.t_obs == pytest.approx(hms(r["start_timestamp"])) and c.t_inter == pytest.approx(hms(r["stop_timestamp"]))
+        assert (c.t_obs == pytest.approx(hms(r["start_timestamp"]))
+                and c.t_inter == pytest.approx(hms(r["stop_timestamp"])))
         assert c.fps == fps[r["video_id"]] and c.frame_base == 0 and c.source == "epic"
     by_id = {c.clip_id: c for c in clips}
-    assert by_id["P09_07_0"].fps == pytest.approx(29.97, abs=0.01) and by_id["P02_13_0"].fps == pytest.approx(59.94, abs=0.01)
+    assert (by_id["P09_07_0"].fps == pytest.approx(29.97, abs=0.01)
+            and by_id["P02_13_0"].fps == pytest.approx(59.94, abs=0.01))
     assert by_id["P26_33_0"].context == () and by_id["P26_33_1"].context == ("turn muffin",)
 
 
@@ -289,7 +292,8 @@ def test_clean_ego4d_text():
 # ------------------------------------------------------------------------------------ local
 
 
-def local_root(tmp_path: Path, rows: list[str], header: str = "clip_id,video_id,narration,t_obs,t_inter,verb,noun") -> Path:
+def local_root(tmp_path: Path, rows: list[str],
+               header: str = "clip_id,video_id,narration,t_obs,t_inter,verb,noun") -> Path:
     root = tmp_path / "local"
     root.mkdir(parents=True, exist_ok=True)
     (root / "annotations.csv").write_text("\n".join([header, *rows]) + "\n")
@@ -324,7 +328,8 @@ def test_local_frames_folder_needs_a_rate(tmp_path):
         LocalSource(root).validate()
     ref = LocalSource(root, frames_fps=25.0).clips()[0]
     assert (ref.video_path, ref.fps, ref.frame_base) == (str(root / "frames" / "cam"), 25.0, 1)
-    root2 = local_root(tmp_path / "x", ["a,cam,pick up cup,0.0,1.0,12.5"], header="clip_id,video_id,narration,t_obs,t_inter,fps")
+    root2 = local_root(tmp_path / "x", ["a,cam,pick up cup,0.0,1.0,12.5"],
+                       header="clip_id,video_id,narration,t_obs,t_inter,fps")
     (root2 / "frames" / "cam").mkdir(parents=True)
     assert LocalSource(root2).clips()[0].fps == 12.5
 

@@ -129,7 +129,8 @@ def test_homographies_include_the_shake_and_stay_exact(geom):
         h_calm = np.linalg.inv(base.world_to_frame(k / FPS, spec.t_obs))
         moving = np.zeros((H, W), bool)
         for layer in ("object", "hand", "tool", "arm"):
-            moving |= clip.masks[layer][fo] | (cv2.warpPerspective(clip.masks[layer][k].astype(np.uint8), h, (W, H)) > 0)
+            moving |= clip.masks[layer][fo] | (cv2.warpPerspective(clip.masks[layer][k].astype(np.uint8), h,
+                                                                   (W, H)) > 0)
         moving = cv2.dilate(moving.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
         valid = cv2.erode((cv2.warpPerspective(np.ones((H, W), np.uint8), h, (W, H)) > 0).astype(np.uint8),
                           np.ones((5, 5), np.uint8)) > 0
@@ -169,7 +170,8 @@ def test_occlusion_covers_the_asked_fraction_of_the_object(geom):
     clean = random_spec(np.random.default_rng([1601, 0]), W, H, FPS, motion="translation", interaction="hand")
     rc = render_clip(clean)
     k = rc.gt["frame_inter"]
-    assert (rc.masks["object"][k] & (rc.masks["hand"][k] | rc.masks["arm"][k])).sum() / rc.masks["object"][k].sum() < 0.25
+    assert ((rc.masks["object"][k] & (rc.masks["hand"][k] | rc.masks["arm"][k])).sum()
+            / rc.masks["object"][k].sum() < 0.25)
 
 
 # ---------------------------------------------------------------------------- image effects

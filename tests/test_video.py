@@ -254,7 +254,8 @@ def test_pool_reuses_and_evicts(mp4, mkv, folder):
 
 @pytest.mark.parametrize(
     "t_obs, t_inter, fps, track_fps, track_s",
-    [(1.0, 2.0, 10.0, 15.0, 1.0), (0.0, 0.25, 10.0, 15.0, 1.0), (3.3, 3.35, 10.0, 7.0, 0.5), (0.1, 1.7, 3.0, 30.0, 0.0)],
+    [(1.0, 2.0, 10.0, 15.0, 1.0), (0.0, 0.25, 10.0, 15.0, 1.0), (3.3, 3.35, 10.0, 7.0, 0.5),
+     (0.1, 1.7, 3.0, 30.0, 0.0)],
 )
 def test_sample_times(t_obs, t_inter, fps, track_fps, track_s):
     times, i_obs, i_inter, i_end = sample_times(t_obs, t_inter, fps, track_fps, track_s)

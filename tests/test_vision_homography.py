@@ -154,7 +154,8 @@ def test_masked_boxes_hold_no_features(frame):
     assert np.all(mask[r[:, 1], r[:, 0]] == 255)
     for b in boxes:
         # every point of the box grown by the pad (less the half pixel of rounding) is cut
-        inside = lambda p: (p[:, 0] > b.x1 - 4.5) & (p[:, 0] < b.x2 + 4.5) & (p[:, 1] > b.y1 - 4.5) & (p[:, 1] < b.y2 + 4.5)
+        inside = lambda p: ((p[:, 0] > b.x1 - 4.5) & (p[:, 0] < b.x2 + 4.5)
+                            & (p[:, 1] > b.y1 - 4.5) & (p[:, 1] < b.y2 + 4.5))
         assert inside(f_all.pts).sum() > 10  # the boxes do hold texture ...
         assert inside(f.pts).sum() == 0  # ... which the mask keeps out
 
@@ -271,19 +272,21 @@ def test_config_errors():
 
 
 def test_direct_links_remove_chain_drift(base):
-    """docs/architecture.md ("Facts we measured"): link-by-link chaining drifts; one direct match of warped F_inter to F_obs
-    brings F_inter back to single-link accuracy, and direct matches to F_inter do the same for
-    the tracking frames."""
+    """docs/architecture.md ("Facts we measured"): link-by-link chaining drifts; one direct match of warped
+    F_inter to F_obs brings F_inter back to single-link accuracy, and direct matches to F_inter do the same
+    for the tracking frames."""
     n = 22
     Ms = [camera(k, dx=2.0, dy=-1.0, rot_deg=0.2, zoom=0.002) for k in range(n)]
     grays = [render(base, M) for M in Ms]
-    chain = hc.build_chain(grays, [None] * n, 0, 15, 21, dataclasses.replace(CFG, refine_direct=False, track_direct=False))
+    chain = hc.build_chain(grays, [None] * n, 0, 15, 21,
+                           dataclasses.replace(CFG, refine_direct=False, track_direct=False))
     direct = hc.build_chain(grays, [None] * n, 0, 15, 21, CFG)
     assert chain.ok and direct.ok and direct.refined and not chain.refined
     err = lambda res, k: hg.corner_error(res.H_to_obs[k], truth_to_obs(Ms, k), (H, W))
     assert err(direct, 15) < 0.2 and err(direct, 15) < 0.5 * err(chain, 15)
     # tracking frames: relative to F_inter (the part the track links add on top of H_inter)
-    rel = lambda res, k: hg.corner_error(np.linalg.inv(res.H_to_obs[15]) @ res.H_to_obs[k], Ms[15] @ np.linalg.inv(Ms[k]), (H, W))
+    rel = lambda res, k: hg.corner_error(np.linalg.inv(res.H_to_obs[15]) @ res.H_to_obs[k],
+                                         Ms[15] @ np.linalg.inv(Ms[k]), (H, W))
     e_direct = [rel(direct, k) for k in range(16, 22)]
     e_chain = [rel(chain, k) for k in range(16, 22)]
     assert max(e_direct) < 0.4 and np.mean(e_direct) < 0.7 * np.mean(e_chain)
@@ -296,7 +299,8 @@ def test_unhealthy_refinement_falls_back_to_the_chain(base, monkeypatch):
     assert plain.ok
 
     def broken_refine(*args, **kwargs):
-        return hl.LinkResult(None, 0, 0, 0, 0, float("nan"), False, "too few keypoints", pos_a=0, pos_b=4, kind="refine")
+        return hl.LinkResult(None, 0, 0, 0, 0, float("nan"), False, "too few keypoints",
+                             pos_a=0, pos_b=4, kind="refine")
 
     monkeypatch.setattr(hc, "_refine", broken_refine)
     res = hc.build_chain(grays, [None] * 6, 0, 4, 5, CFG)

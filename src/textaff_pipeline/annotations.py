@@ -387,7 +387,8 @@ def convert_annotation(
     Returns an ErrorRecord (stage "annotation") instead of raising when the record cannot be
     converted (no contact point inside the image, a failed curve fit)."""
     contact = contact or ContactConfig()
-    fit = dataclasses.replace(fit or FitConfig(), min_rotation_frac=0.0)  # gold is fitted as annotated (module docstring)
+    # gold is fitted as annotated (module docstring)
+    fit = dataclasses.replace(fit or FitConfig(), min_rotation_frac=0.0)
     cfg = cfg or AnnotationConfig()
     seed = clip_seed(cfg.seed, ann.clip_id)
     try:

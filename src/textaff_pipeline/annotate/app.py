@@ -105,7 +105,8 @@ def create_app(catalog: ClipCatalog, store: AnnotationStore, *, shard: ShardSpec
     jpeg_cache: dict[tuple[str, str], bytes] = {}
 
     app = Flask(__name__, static_folder=str(STATIC_DIR), static_url_path="/static")
-    app.config["MAX_CONTENT_LENGTH"] = int(settings.max_request_bytes) + 1  # one over: read_body tells a body that reaches it
+    # one over: read_body tells a body that reaches it
+    app.config["MAX_CONTENT_LENGTH"] = int(settings.max_request_bytes) + 1
     app.json.sort_keys = False  # type: ignore[attr-defined]  # keep the record's key order
     if settings.loopback_only:
         app.config["TRUSTED_HOSTS"] = list(LOOPBACK_HOSTS)

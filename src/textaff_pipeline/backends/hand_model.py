@@ -93,7 +93,8 @@ class HandModel:
         if why is not None:
             raise BackendUnavailable(f"hand model: {why}")
         self.mode, self.model_complexity, self.max_hands = mode, int(model_complexity), int(max_hands)
-        self.min_det, self.min_track, self.upscale = float(min_detection_confidence), float(min_tracking_confidence), float(upscale)
+        self.min_det, self.min_track, self.upscale = (float(min_detection_confidence), float(min_tracking_confidence),
+                                                      float(upscale))
         self._solution: Any = None
 
     def _new_solution(self) -> Any:
