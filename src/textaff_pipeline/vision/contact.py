@@ -47,7 +47,7 @@ def skin_mask(rgb: np.ndarray, open_px: int = 3, close_px: int = 7) -> np.ndarra
     hue, sat = hsv[..., 0], hsv[..., 1]
     chroma = (cr >= _CR_RANGE[0]) & (cr <= _CR_RANGE[1]) & (cb >= _CB_RANGE[0]) & (cb <= _CB_RANGE[1])
     tone = ((hue <= _HUE_MAX) | (hue >= _HUE_WRAP)) & (sat >= _SAT_RANGE[0]) & (sat <= _SAT_RANGE[1])
-    m = (chroma & tone & (y >= _Y_MIN)).astype(np.uint8)  # (H, W) 0/1
+    m: np.ndarray = (chroma & tone & (y >= _Y_MIN)).astype(np.uint8)  # (H, W) 0/1
     if open_px > 1:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px)))
     if close_px > 1:

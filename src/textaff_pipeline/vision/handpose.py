@@ -150,20 +150,20 @@ def link_hands(per_frame: Sequence[Sequence[HandPose]], max_jump_frac: float = 1
         found: dict[int, HandPose] = tr["poses"]
         vote = sum((p.score if p.side == "right" else -p.score) for p in found.values())
         side = "right" if vote >= 0 else "left"
-        poses: list[HandPose | None] = [None] * T
+        track_poses: list[HandPose | None] = [None] * T
         interp = np.zeros(T, dtype=bool)
         ks = sorted(found)
         for k in ks:
             p = found[k]
-            poses[k] = HandPose(p.landmarks, side, p.score)
+            track_poses[k] = HandPose(p.landmarks, side, p.score)
         for a, b in zip(ks[:-1], ks[1:]):
             if 1 < b - a <= max_gap + 1:
                 for k in range(a + 1, b):
                     w = (k - a) / (b - a)
                     lm = (1 - w) * found[a].landmarks + w * found[b].landmarks
-                    poses[k] = HandPose(lm, side, 0.5 * min(found[a].score, found[b].score))
+                    track_poses[k] = HandPose(lm, side, 0.5 * min(found[a].score, found[b].score))
                     interp[k] = True
-        out.append(HandTrack(side, poses, interp))
+        out.append(HandTrack(side, track_poses, interp))
     return out
 
 

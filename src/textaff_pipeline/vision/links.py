@@ -47,19 +47,19 @@ _SPACING = 0.25  # corner spacing, as a fraction of the side of the image area p
 
 @dataclass(frozen=True)
 class _FeatureKind:
-    make: Callable[[int, float], object]  # (n_features, SIFT contrast threshold) -> an OpenCV Feature2D
+    make: Callable[[int, float], cv2.Feature2D]  # (n_features, SIFT contrast threshold) -> a detector
     norm: int  # descriptor distance for the matcher
 
 
-def _make_sift(n: int, contrast: float) -> object:
-    return cv2.SIFT_create(nfeatures=int(n), contrastThreshold=float(contrast))
+def _make_sift(n: int, contrast: float) -> cv2.Feature2D:
+    return cv2.SIFT.create(nfeatures=int(n), contrastThreshold=float(contrast))
 
 
-def _make_orb(n: int, contrast: float) -> object:
-    return cv2.ORB_create(nfeatures=int(n))
+def _make_orb(n: int, contrast: float) -> cv2.Feature2D:
+    return cv2.ORB.create(nfeatures=int(n))
 
 
-def _make_surf(n: int, contrast: float) -> object:
+def _make_surf(n: int, contrast: float) -> cv2.Feature2D:
     contrib = getattr(cv2, "xfeatures2d", None)
     if contrib is None or not hasattr(contrib, "SURF_create"):
         raise ConfigError(
@@ -107,7 +107,7 @@ def check_link_config(cfg: HomographyConfig) -> None:
 
 
 @lru_cache(maxsize=8)
-def _detector(feature: str, n_features: int, contrast: float) -> object:
+def _detector(feature: str, n_features: int, contrast: float) -> cv2.Feature2D:
     if feature not in FEATURES:
         raise ConfigError(f"homography.feature={feature!r}; known: {sorted(FEATURES)}")
     return FEATURES[feature].make(n_features, contrast)
@@ -215,7 +215,7 @@ class FlowFrame:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.gray.shape  # type: ignore[return-value]
+        return self.gray.shape
 
     def corners(self, cfg: HomographyConfig) -> np.ndarray:
         """Up to n_corners (default cfg.flow_corners) Shi-Tomasi corners where mask == 255.
@@ -383,7 +383,7 @@ def fit_link(pts_a: np.ndarray, pts_b: np.ndarray, shape_b: tuple[int, int], cfg
     m = int(pts_a.shape[0])
     need = max(4, cfg.min_inliers)
     if m < need:
-        reason = too_few or f"too few matches after the ratio test ({m} < {need})"
+        reason: str | None = too_few or f"too few matches after the ratio test ({m} < {need})"
         return LinkResult(None, n_kp_a, n_kp_b, m, 0, float("nan"), False, reason)
     method = METHODS[cfg.method]
     if method == cv2.LMEDS:

@@ -19,7 +19,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Sequence
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
@@ -63,14 +63,14 @@ def track_lk(
     win = (int(cfg.win_size), int(cfg.win_size))
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
     imgs = []
-    for k, g in enumerate(grays):
-        g = np.ascontiguousarray(g)
-        if g.ndim != 2 or g.dtype != np.uint8 or g.shape != shape:
-            raise ValueError(f"frame {k}: want {shape} uint8 gray, got {g.shape} {g.dtype}")
-        imgs.append(g)
+    for k, gray in enumerate(grays):
+        im = np.ascontiguousarray(gray)
+        if im.ndim != 2 or im.dtype != np.uint8 or im.shape != shape:
+            raise ValueError(f"frame {k}: want {shape} uint8 gray, got {im.shape} {im.dtype}")
+        imgs.append(im)
 
-    lk = dict(winSize=win, maxLevel=int(cfg.levels), criteria=crit)
-    lk_guided = dict(winSize=win, maxLevel=min(1, int(cfg.levels)), criteria=crit)
+    lk: dict[str, Any] = dict(winSize=win, maxLevel=int(cfg.levels), criteria=crit)
+    lk_guided: dict[str, Any] = dict(winSize=win, maxLevel=min(1, int(cfg.levels)), criteria=crit)
 
     def fb_step(a: np.ndarray, b: np.ndarray, p: np.ndarray,
                 init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +92,7 @@ def track_lk(
         fb = np.linalg.norm(r.reshape(-1, 2).astype(np.float64) - p, axis=1)
         return q, (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb < cfg.fb_threshold_px)
 
-    g = None
+    g: np.ndarray | None = None
     if guess is not None:
         g = np.asarray(guess, dtype=np.float64)
         if g.shape != (T, n, 2):
@@ -166,7 +166,7 @@ def select_track_points(
     (Shi-Tomasi) inside region_mask (H, W) bool dilated by dilate_px, or, where the region has
     fewer than min_points corners, a regular grid over it (the corners found come first).
     -> (N, 2) float64, N <= max_points; (0, 2) for an empty region."""
-    m = np.asarray(region_mask).astype(np.uint8)
+    m: np.ndarray = np.asarray(region_mask).astype(np.uint8)
     if dilate_px > 0:
         k = 2 * int(dilate_px) + 1
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
