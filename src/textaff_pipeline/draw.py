@@ -20,7 +20,7 @@ Panels (one per step of the pipeline, on the frames where that step acts):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Sequence, overload
 
 import cv2
 import numpy as np
@@ -96,7 +96,8 @@ def mask_outline(img: np.ndarray, mask: np.ndarray, color: RGB, thickness: int =
     return img
 
 
-def draw_box(img: np.ndarray, box: Box | Sequence[float] | None, color: RGB, thickness: int = 1) -> np.ndarray:
+def draw_box(img: np.ndarray, box: Box | np.ndarray | Sequence[float] | None, color: RGB,
+             thickness: int = 1) -> np.ndarray:
     """Outline of a box (x1, y1, x2, y2) in pixels, the lines through the rounded corners; in place."""
     if box is None:
         return img
@@ -194,6 +195,12 @@ def heat_image(heat: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.applyColorMap(q, cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
 
 
+@overload
+def scale_points(pts: np.ndarray, s: float) -> np.ndarray: ...
+@overload
+def scale_points(pts: None, s: float) -> None: ...
+@overload
+def scale_points(pts: np.ndarray | None, s: float) -> np.ndarray | None: ...
 def scale_points(pts: np.ndarray | None, s: float) -> np.ndarray | None:
     """Pixel coordinates of an image resized by s (pixel centres stay pixel centres)."""
     if pts is None:
