@@ -164,9 +164,9 @@ def corner_shift(H: np.ndarray, shape: tuple[int, int]) -> float:
     return float(np.max(d)) if np.all(np.isfinite(d)) else float("inf")
 
 
-def fitted_curve(params: CurveParams | Mapping[str, float] | None, n: int = CURVE_SAMPLES) -> np.ndarray | None:
+def fitted_curve(params: CurveParams | Mapping[str, Any] | None, n: int = CURVE_SAMPLES) -> np.ndarray | None:
     """The fitted f(t) at n times in [0, 1], from CurveParams or a mapping with their names
-    (a row's traj_* columns without the prefix). -> (n, 2) or None"""
+    (a row's traj_* columns without the prefix; a missing or null one gives None). -> (n, 2) or None"""
     if params is None:
         return None
     if not isinstance(params, CurveParams):
@@ -291,9 +291,9 @@ def _pair_correspondences(state: ClipState, a: int, b: int, ma: np.ndarray | Non
         lk = estimate_flow(fa, fb, hc, seed)
         how = "seeded by the clip's H" if seed is not None else "unseeded"
         return pts_a, pts_b, lk, f"flow: corners {len(fa.corners(hc))}, followed {len(pts_a)} ({how})"
-    fa, fb = detect_features(state.grays[a], ma, hc), detect_features(state.grays[b], mb, hc)
-    pts_a, pts_b = match_features(fa, fb, hc.ratio, FEATURES[hc.feature].norm)  # (M, 2) each
-    return pts_a, pts_b, estimate_from_features(fa, fb, hc), f"{hc.feature} kp {fa.n}/{fb.n}, matches {len(pts_a)}"
+    ka, kb = detect_features(state.grays[a], ma, hc), detect_features(state.grays[b], mb, hc)
+    pts_a, pts_b = match_features(ka, kb, hc.ratio, FEATURES[hc.feature].norm)  # (M, 2) each
+    return pts_a, pts_b, estimate_from_features(ka, kb, hc), f"{hc.feature} kp {ka.n}/{kb.n}, matches {len(pts_a)}"
 
 
 def _panel_matches(state: ClipState, cfg: RunConfig, out: ClipDebug, link: tuple[int, int] | None) -> None:

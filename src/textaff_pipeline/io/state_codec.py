@@ -140,7 +140,8 @@ def _links_from(docs: Sequence[dict[str, Any]]) -> list[Any]:
     known = {f.name for f in dataclasses.fields(LinkResult)}
     out = []
     for d in docs:
-        kw = {k: (np.asarray(v, dtype=np.float64) if isinstance(v, list) else v) for k, v in d.items() if k in known}
+        kw: dict[str, Any] = {k: (np.asarray(v, dtype=np.float64) if isinstance(v, list) else v)
+                              for k, v in d.items() if k in known}
         out.append(LinkResult(**kw))
     return out
 

@@ -123,7 +123,9 @@ class TrackStage:
         """Pixels a guide's tolerance is a fraction of: the hand's scale, else the object box's
         side (square root of its area)."""
         if hand is not None:
-            return hand_scale(hand.landmark_array())
+            lm = hand.landmark_array()
+            assert lm is not None  # process() keeps only a hand with landmarks
+            return hand_scale(lm)
         assert state.object_box is not None
         return max(1.0, float(np.sqrt(state.object_box.area)))
 
