@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol, cast
 
 from ..types import ClipError, FrameDetections
 from .registry import UnknownBackend, missing_package, register, registry
 
 FORMAT_KIND = "detections_format"
+
+
+class DetectionsReader(Protocol):
+    """What a registered format is: a class whose static `load` reads one file."""
+
+    def load(self, path: str, native_size: tuple[int, int] | None) -> Mapping[int, FrameDetections]: ...
 
 
 @register(FORMAT_KIND, "jsonl")
@@ -72,7 +78,7 @@ def load_detections(path: str | os.PathLike[str], fmt: str, native_size: tuple[i
                     ) -> Mapping[int, FrameDetections]:
     """frame number -> FrameDetections in pixels of native_size (width, height)."""
     try:
-        reader = registry(FORMAT_KIND).get(fmt)
+        reader = cast(DetectionsReader, registry(FORMAT_KIND).get(fmt))
     except UnknownBackend as e:
         raise ClipError("bad_backend", str(e)) from None
     why = registry(FORMAT_KIND).check(fmt)

@@ -198,11 +198,11 @@ def load_doh_npz(path: str | os.PathLike[str], native_size: tuple[int, int] | No
     image_size = z["image_size"] if "image_size" in z.files else None
     loaders = {}
     for frame, keys in frames.items():
-        def load(keys: dict[str, str] = keys) -> tuple[Any, Any, Any]:
+        def load_keys(keys: dict[str, str] = keys) -> tuple[Any, Any, Any]:
             return (z[keys["hand_dets"]] if "hand_dets" in keys else None,
                     z[keys["obj_dets"]] if "obj_dets" in keys else None, None)
 
-        loaders[frame] = load
+        loaders[frame] = load_keys
     return DOHDetections(p, loaders, native_size, image_size)
 
 
@@ -342,8 +342,8 @@ class DOHDetector:
         if str(lib) not in sys.path:
             sys.path.insert(0, str(lib))
         try:
-            from model.faster_rcnn.resnet import resnet  # type: ignore[import-not-found]
-            from model.utils.config import cfg, cfg_from_file  # type: ignore[import-not-found]
+            from model.faster_rcnn.resnet import resnet
+            from model.utils.config import cfg, cfg_from_file
         except ImportError as e:
             raise BackendUnavailable(f"100DOH detector: cannot import its modules from {lib} ({e}); "
                                      "build the extension with `cd lib && python setup.py build develop`"
@@ -382,7 +382,8 @@ class DOHDetector:
     def _blob(self, rgb: np.ndarray) -> tuple[np.ndarray, float]:
         """(H, W, 3) uint8 RGB -> ((H', W', 3) float32 BGR minus the pixel means, scale)."""
         cfg = self.cfg
-        im = rgb[..., ::-1].astype(np.float32) - np.asarray(cfg.PIXEL_MEANS, dtype=np.float32).reshape(1, 1, 3)
+        means = np.asarray(cfg.PIXEL_MEANS, dtype=np.float32).reshape(1, 1, 3)
+        im: np.ndarray = rgb[..., ::-1].astype(np.float32) - means
         short, long_ = min(im.shape[:2]), max(im.shape[:2])
         scale = float(cfg.TEST.SCALES[0]) / float(short)
         if np.round(scale * long_) > cfg.TEST.MAX_SIZE:

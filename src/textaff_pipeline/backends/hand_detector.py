@@ -307,12 +307,14 @@ def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: 
             if f is None:
                 continue
             decided.append(k)
-            g = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY).astype(np.float32)
+            lm_f = tr.landmarks(f)
+            assert lm_f is not None  # _partner only returns a frame with landmarks
+            g: np.ndarray = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY).astype(np.float32)
             g = cv2.GaussianBlur(g, (0, 0), p.blur_sigma)
             texture = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)) > p.texture_level
             skin = colour.mask(cv2.cvtColor(frames[k], cv2.COLOR_RGB2YCrCb), p.colour_k) if colour is not None \
                 else np.zeros((h, w), dtype=bool)
-            m = _object_in_frame(k, f, lm_k, tr.landmarks(f), blurred, texture, skin, cam, p)
+            m = _object_in_frame(k, f, lm_k, lm_f, blurred, texture, skin, cam, p)
             if m is not None:
                 found[k] = m
         grasp = None
@@ -336,7 +338,7 @@ def held_object(frames: Sequence[np.ndarray], tracks: Sequence[HandTrack], cam: 
     # The object's extent: the fingers hide a different part of it in every frame, so the parts
     # seen after the grasp are carried back into the grasp frame by the hand's motion (the
     # object moves with it) and pooled.
-    votes = np.zeros((h, w), dtype=np.int32)
+    votes: np.ndarray = np.zeros((h, w), dtype=np.int32)
     n_masks = 0
     for k, m in found.items():
         if k < grasp:

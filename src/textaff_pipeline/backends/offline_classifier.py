@@ -29,7 +29,7 @@ import os
 import re
 import threading
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -209,7 +209,7 @@ class Embedder:
     `available` is False (and a warning logged once) when the package cannot be loaded."""
 
     def __init__(self) -> None:
-        self._model = None
+        self._model: Any = None  # a sentence_transformers.SentenceTransformer once loaded (optional extra)
         self._tried = False
         self._lock = threading.Lock()
 
@@ -514,12 +514,13 @@ class OfflineClassifier:
                 assert isinstance(d, _Pending)
                 decided[i] = d.fallback
             return
-        actions = [i for i in pending if isinstance(decided[i], _Pending) and decided[i].kind == "action"]
-        nouns = [i for i in pending if isinstance(decided[i], _Pending) and decided[i].kind == "noun"]
+        pend = {i: d for i in pending if isinstance(d := decided[i], _Pending)}
+        actions = [i for i in pending if i in pend and pend[i].kind == "action"]
+        nouns = [i for i in pending if i in pend and pend[i].kind == "noun"]
         if actions:
-            found = judge.nearest_actions([decided[i].text for i in actions])  # type: ignore[union-attr]
-            with_noun = [i for i in actions if decided[i].noun]  # type: ignore[union-attr]
-            noun_tool = dict(zip(with_noun, judge.tool_like([decided[i].noun for i in with_noun])))  # type: ignore
+            found = judge.nearest_actions([pend[i].text for i in actions])
+            with_noun = [i for i in actions if pend[i].noun]
+            noun_tool = dict(zip(with_noun, judge.tool_like([pend[i].noun or "" for i in with_noun])))
             for i, (inter, tool, sim) in zip(actions, found):
                 d = decided[i]
                 assert isinstance(d, _Pending)
@@ -532,7 +533,7 @@ class OfflineClassifier:
                 else:
                     decided[i] = Classification("hand", None, "offline:embedding")
         if nouns:
-            like = judge.tool_like([decided[i].noun or "" for i in nouns])  # type: ignore[union-attr]
+            like = judge.tool_like([pend[i].noun or "" for i in nouns])
             for i, is_tool in zip(nouns, like):
                 d = decided[i]
                 assert isinstance(d, _Pending)

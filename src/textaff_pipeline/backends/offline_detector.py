@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import cv2
 import numpy as np
@@ -143,7 +143,7 @@ def track_camera(grays: Sequence[np.ndarray], p: OfflineParams) -> CameraTracks:
     """grays: T x (h, w) uint8. Corner tracks through all frames and the camera homographies."""
     T = len(grays)
     h, w = grays[0].shape
-    lk = dict(winSize=(p.lk_window, p.lk_window), maxLevel=p.lk_levels,
+    lk: dict[str, Any] = dict(winSize=(p.lk_window, p.lk_window), maxLevel=p.lk_levels,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
     ids = np.zeros(0, dtype=np.int64)
     pts = np.zeros((0, 2), dtype=np.float32)
@@ -168,7 +168,7 @@ def track_camera(grays: Sequence[np.ndarray], p: OfflineParams) -> CameraTracks:
         elif k > 0:
             ids, pts = ids[:0], pts[:0]
         if len(pts) < 0.8 * p.max_corners:
-            free = np.full((h, w), 255, dtype=np.uint8)
+            free: np.ndarray = np.full((h, w), 255, dtype=np.uint8)
             if len(pts):
                 xy = np.clip(np.round(pts).astype(np.int64), 0, [w - 1, h - 1])
                 free[xy[:, 1], xy[:, 0]] = 0
@@ -437,12 +437,13 @@ class OfflineDetector:
         grays = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in small]
         blurred = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), p.blur_sigma) for f in small]
         tracks = track_camera(grays, p)
-        foreground = [None] * T  # frame k -> (h, w) bool, computed once when first needed
+        foreground: list[np.ndarray | None] = [None] * T  # frame k -> (h, w) bool, computed once when first needed
 
         def moving(k: int) -> np.ndarray:
-            if foreground[k] is None:
-                foreground[k] = self._foreground(k, blurred, tracks)
-            return foreground[k]
+            fg = foreground[k]
+            if fg is None:
+                fg = foreground[k] = self._foreground(k, blurred, tracks)
+            return fg
 
         reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.hand_reach_px + 1,) * 2)
 
@@ -456,7 +457,7 @@ class OfflineDetector:
         if onset is not None and layers is None:
             onset = None
         model = None
-        if layers is not None and layers.hand_seeds.sum() >= p.min_colour_seeds:
+        if onset is not None and layers is not None and layers.hand_seeds.sum() >= p.min_colour_seeds:
             model = ColourModel.fit(ycc[onset.frame][layers.hand_seeds].astype(np.float64), p.colour_floor)
         objects: list[np.ndarray | None] = [None] * T
         carried: list[np.ndarray | None] = [None] * T
@@ -469,10 +470,11 @@ class OfflineDetector:
         for k in range(T):
             colour = model.mask(ycc[k], p.colour_k) if model is not None else skin_mask(small[k])
             cand = moving(k)
-            if carried[k] is not None:  # pixels that move with the object are hand candidates too
-                cand = cand | _rasterize(carried[k], cand.shape)
-            if object_px[k] is not None:  # the moving object is not the hand, whatever its colour
-                cand = cand & ~object_px[k]
+            carried_k, object_k = carried[k], object_px[k]
+            if carried_k is not None:  # pixels that move with the object are hand candidates too
+                cand = cand | _rasterize(carried_k, cand.shape)
+            if object_k is not None:  # the moving object is not the hand, whatever its colour
+                cand = cand & ~object_k
             hands.append(self._hand_boxes(colour & cand))
         log.debug("offline detector: %d frames, onset %s, %d links failed", T,
                   None if onset is None else onset.frame, int((~tracks.link_ok).sum()))
@@ -499,13 +501,13 @@ class OfflineDetector:
     def _hand_boxes(self, mask: np.ndarray) -> list[tuple[np.ndarray, float]]:
         """Hand components of a (h, w) bool mask -> [(box (4,) analysis px, score)], largest first."""
         p = self.p
-        m = mask.astype(np.uint8)
+        m: np.ndarray = mask.astype(np.uint8)
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (p.close_px,) * 2))
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         n, lab, st, _ = cv2.connectedComponentsWithStats(m)
         min_area = p.min_hand_share * m.size
         order = [j for j in 1 + np.argsort(-st[1:, cv2.CC_STAT_AREA]) if st[j, cv2.CC_STAT_AREA] >= min_area]
-        out = []
+        out: list[tuple[np.ndarray, float]] = []
         for j in order[:self.max_hands]:
             area = float(st[j, cv2.CC_STAT_AREA])
             if out and area < p.second_hand_share * float(st[order[0], cv2.CC_STAT_AREA]):
@@ -563,6 +565,7 @@ def object_boxes(onset: Onset, layers: Layers, tracks: CameraTracks) -> list[np.
     box_corners = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]])
     out: list[np.ndarray | None] = []
     last = None
+    q: np.ndarray | None
     for k in range(tracks.points.shape[0]):
         if k <= o:
             q = project_points(tracks.between(o, k), box_corners)

@@ -177,7 +177,8 @@ def accepted_kwargs(factory: Callable[..., Any], values: dict[str, Any]) -> dict
 def options_from_config(kind: str, name: str, section: Any, **extra: Any) -> dict[str, Any]:
     """Constructor kwargs of backend (kind, name) from a config dataclass: the section's fields
     the constructor names, then `extra` (which wins)."""
-    values = dataclasses.asdict(section) if dataclasses.is_dataclass(section) else dict(section or {})
+    is_instance = dataclasses.is_dataclass(section) and not isinstance(section, type)
+    values = dataclasses.asdict(section) if is_instance else dict(section or {})
     values.pop("backend", None)
     values.update(extra)
     return accepted_kwargs(registry(kind).get(name), values)

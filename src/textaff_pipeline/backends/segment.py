@@ -171,7 +171,7 @@ def choose_mask(masks: np.ndarray, scores: np.ndarray, hint_box: Box | None) -> 
     return masks[int(best)].copy()
 
 
-def api_generation(langsam_cls: type) -> str:
+def api_generation(langsam_cls: Any) -> str:  # lang_sam.LangSAM (the package ships no types)
     """"old" (predict(image_pil, text_prompt)) or "new" (predict(images_pil, texts_prompt))."""
     params = [p for p in inspect.signature(langsam_cls.predict).parameters if p != "self"]
     if params and params[0] == "images_pil":
@@ -192,7 +192,7 @@ class LangSAMSegmenter:
         why = self.check(sam_checkpoint=sam_checkpoint, gdino_checkpoint=gdino_checkpoint)
         if why is not None:
             raise BackendUnavailable(f"Lang-SAM: {why}")
-        import lang_sam  # type: ignore[import-not-found]
+        import lang_sam
         from PIL import Image
 
         self._image = Image
@@ -210,6 +210,7 @@ class LangSAMSegmenter:
                              gdino_model_ckpt_path=gdino_checkpoint,
                              gdino_processor_ckpt_path=gdino_processor or gdino_checkpoint, device=device)
         else:
+            assert sam_checkpoint is not None and gdino_checkpoint is not None  # check() refuses a missing one
             self.model = self._build_old(cls, sam_checkpoint, gdino_checkpoint, gdino_config,
                                          sam_type or "vit_h", device)
 
@@ -223,7 +224,7 @@ class LangSAMSegmenter:
                 or missing_file(gdino_checkpoint, "segment.gdino_checkpoint", "GroundingDINO checkpoint"))
 
     @staticmethod
-    def _build_old(cls: type, sam_checkpoint: str, gdino_checkpoint: str, gdino_config: str | None,
+    def _build_old(cls: Any, sam_checkpoint: str, gdino_checkpoint: str, gdino_config: str | None,
                    sam_type: str, device: str) -> Any:
         """The old LangSAM object, with GroundingDINO and SAM built from local files through
         the names its module imports (its own constructor would fetch from the hub)."""

@@ -97,7 +97,7 @@ class CoTrackerTracker:
         if not 1 <= chunk_overlap < chunk_len:
             raise ValueError(f"need 1 <= chunk_overlap < chunk_len, got {chunk_overlap}, {chunk_len}")
         import torch
-        from cotracker.predictor import CoTrackerPredictor  # type: ignore[import-not-found]
+        from cotracker.predictor import CoTrackerPredictor
 
         self.torch = torch
         self.device = torch.device(device)

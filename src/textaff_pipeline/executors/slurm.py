@@ -42,7 +42,7 @@ except ImportError:  # pragma: no cover - reported when the executor is built
     _Checkpointable = object  # type: ignore[assignment,misc]
 
 
-class ShardTask(_Checkpointable):  # type: ignore[misc,valid-type]
+class ShardTask(_Checkpointable):
     """One array task: one pass of its units in order, each through run_shard. Requeued with the
     same arguments (and the same task object, pass included) on timeout / preemption
     (submitit's default checkpoint)."""
