@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 
@@ -77,8 +77,8 @@ def register(app: typer.Typer) -> None:
             realism = preset(preset_name)
         except ValueError as e:
             _fail(str(e))
-        given = {"motion_px": motion_px, "motion_blur": motion_blur, "shutter": shutter, "occlude": occlude,
-                 "exposure": exposure, "jpeg": jpeg, "shake": shake}
+        given: dict[str, Any] = {"motion_px": motion_px, "motion_blur": motion_blur, "shutter": shutter,
+                                 "occlude": occlude, "exposure": exposure, "jpeg": jpeg, "shake": shake}
         realism = replace(realism, **{k: v for k, v in given.items() if v is not None})
         if fps is None:
             fps = PRESET_FPS.get(preset_name, 60.0 if layout == "epic" else 30.0)

@@ -515,8 +515,8 @@ def _write_ego4d(root: Path, groups: list[VideoPlan], opts: LayoutOptions, rng: 
                 t_n = (g0 + 0.5 * (g1 - g0)) / fps
                 text = "#C C looks at the fridge" if kind == "rejected" else "#C C touches #unsure"
                 pass1.append(_narration(t_n, fps, text, ann1))
-                crit = None if kind == "invalid" else {"pre_frame": g0, "pnr_frame": g1, "post_frame": g1 + 1}
-                actions.append(_ego4d_action(_uid(rng), g0, g1, crit, fps, lead, text, ann1,
+                odd_crit = None if kind == "invalid" else {"pre_frame": g0, "pnr_frame": g1, "post_frame": g1 + 1}
+                actions.append(_ego4d_action(_uid(rng), g0, g1, odd_crit, fps, lead, text, ann1,
                                              "look" if kind == "rejected" else "touch", text.split()[2], t_n, None,
                                              rejected=kind == "rejected", invalid=kind == "invalid"))
         pass1.sort(key=lambda n: n["timestamp_sec"])

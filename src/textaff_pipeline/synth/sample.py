@@ -209,8 +209,9 @@ def random_spec(rng: np.random.Generator, width: int = 456, height: int = 256, f
             obj = replace(obj, center=placed[0])
             fast_phi = placed[1]
         tone = np.asarray(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))]) + rng.integers(-5, 6, size=3)
+        red, green, blue = (int(v) for v in np.clip(tone, 0, 255))
         hand = HandSpec(
-            skin=tuple(int(v) for v in np.clip(tone, 0, 255)),
+            skin=(red, green, blue),
             sleeve=SLEEVES[int(rng.integers(len(SLEEVES)))],
             scale=_u(rng, 0.9, 1.15) * k, angle=_u(rng, -0.35, 0.35), contact_u=_u(rng, -0.3, 0.3),
             depth=(_u(rng, 8, 15) if tool is not None else _u(rng, 7, 13)) * k,

@@ -63,8 +63,8 @@ def _box_sd(xx: np.ndarray, yy: np.ndarray, c: tuple[float, float], hw: float, h
 def _smooth_noise(shape: tuple[int, int], sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Zero-mean, unit-std low-pass noise. (h, w) float32."""
     n = rng.standard_normal(shape).astype(np.float32)
-    n = cv2.GaussianBlur(n, (0, 0), sigma)
-    return n / max(float(n.std()), 1e-6)
+    blurred = cv2.GaussianBlur(n, (0, 0), sigma)
+    return blurred / max(float(blurred.std()), 1e-6)
 
 
 def _premultiply(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:

@@ -36,7 +36,9 @@ class VideoWriter:
         self.n_frames = 0
         self._container = av.open(str(self.path), mode="w")
         rate = Fraction(fps).limit_denominator(1001)
-        self._stream = self._container.add_stream(codec, rate=rate)
+        stream = self._container.add_stream(codec, rate=rate)
+        assert isinstance(stream, av.VideoStream)  # CODECS are video codecs
+        self._stream = stream
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
         gop = max(1, int(round(gop_s * fps)))
