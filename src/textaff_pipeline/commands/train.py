@@ -5,12 +5,15 @@ in train/."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import typer
 
 from .common import fail as _fail
 from .common import config_or_fail, parse_sets, setup_logging, source_clips_or_fail
+
+if TYPE_CHECKING:
+    from ..train.predict import PredictResult
 
 
 def _threads(n: Optional[int]) -> None:
@@ -126,6 +129,7 @@ def register(app: typer.Typer) -> None:
                 res = predict_run(ckpt, run, target, split=split, batch_size=batch_size, device=device,
                                   images=images, n_curve_points=curve_points, decode_mode=decode, weights=weights)
             else:
+                assert source is not None  # exactly one of run / source, checked above
                 res = _predict_source(ckpt, source, root, target, source_split, times, limit, frame_size, classify,
                                       config, set_, videos=videos, batch_size=batch_size, device=device, images=images,
                                       n_curve_points=curve_points, decode_mode=decode, weights=weights)
@@ -139,7 +143,7 @@ def register(app: typer.Typer) -> None:
 def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path, source_split: Optional[str],
                     times: Optional[str], limit: Optional[int], frame_size: Optional[str], classify: bool,
                     config: Optional[Path], sets: list[str], videos: Optional[str] = None,
-                    **kw: object) -> object:
+                    **kw: Any) -> PredictResult:
     from ..train.predict import predict_source
 
     if root is None:
@@ -155,5 +159,4 @@ def _predict_source(ckpt: Path, source: str, root: Optional[Path], target: Path,
             _fail(f"--frame-size must be WxH (e.g. 456x256), not {frame_size!r}")
     cfg = config_or_fail(config, sets)
     refs = source_clips_or_fail(source, root, source_split, times, limit, videos=videos)
-    return predict_source(ckpt, refs, target, frame_size=size, classify=cfg.classify if classify else None,
-                          **kw)  # type: ignore[arg-type]
+    return predict_source(ckpt, refs, target, frame_size=size, classify=cfg.classify if classify else None, **kw)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import random
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -37,7 +37,10 @@ FORMAT = "textaff-train-checkpoint/1"
 
 
 def rng_state() -> dict[str, Any]:
-    np_state = np.random.get_state()
+    # legacy=True is the default; numpy's stub types the no-argument call as the dict form, which
+    # only a non-MT19937 generator gives: the global one's state is the 5-tuple
+    np_state = np.random.get_state(legacy=True)
+    assert isinstance(np_state, tuple)
     return {
         "torch": torch.get_rng_state(),
         "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
@@ -89,7 +92,7 @@ def load_checkpoint(folder: Path, weights: str = "last") -> dict[str, Any] | Non
     return state
 
 
-def write_metrics(folder: Path, history: list[Mapping[str, Any]]) -> Path:
+def write_metrics(folder: Path, history: Sequence[Mapping[str, Any]]) -> Path:
     path = Path(folder) / "metrics.jsonl"
     write_text(path, "".join(json.dumps(h, sort_keys=True) + "\n" for h in history))
     return path

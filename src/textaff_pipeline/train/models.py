@@ -63,7 +63,7 @@ import logging
 import sys
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -72,6 +72,9 @@ from torch import nn
 
 from ..vision.encoding import DIM
 from .tokenizer import HFTokenizer, TextTokenizer, WordTokenizer, tokenizer_from_spec
+
+if TYPE_CHECKING:
+    from transformers import CLIPSegForImageSegmentation
 
 log = logging.getLogger(__name__)
 
@@ -254,10 +257,12 @@ class CLIPSegAffordance(AffordanceModel):
     """CLIPSeg with a trajectory MLP on the decoder's CLS output (module docstring)."""
 
     name = "clipseg"
+    mean: torch.Tensor  # (1, 3, 1, 1) buffers
+    std: torch.Tensor
 
-    def __init__(self, seg: nn.Module, tokenizer: TextTokenizer, image_size: int, mean: Sequence[float],
-                 std: Sequence[float], mlp_hidden: int, freeze_backbone: bool, source: str | None = None,
-                 traj_input: str = "cls"):
+    def __init__(self, seg: CLIPSegForImageSegmentation, tokenizer: TextTokenizer, image_size: int,
+                 mean: Sequence[float], std: Sequence[float], mlp_hidden: int, freeze_backbone: bool,
+                 source: str | None = None, traj_input: str = "cls"):
         super().__init__()
         if traj_input not in TRAJ_INPUTS:
             raise ValueError(f"unknown traj_input {traj_input!r}; one of {TRAJ_INPUTS}")
@@ -271,7 +276,11 @@ class CLIPSegAffordance(AffordanceModel):
         self.freeze_backbone = bool(freeze_backbone)
         self.source = source
         self.traj_input = traj_input
-        d_in = seg.config.reduce_dim + (seg.config.projection_dim if traj_input == "cls+text" else 0)
+        d_in = seg.config.reduce_dim
+        if traj_input == "cls+text":
+            if seg.config.projection_dim is None:
+                raise ValueError("traj_input cls+text needs a CLIPSeg config with a projection_dim")
+            d_in += seg.config.projection_dim
         self.traj_head = _mlp(d_in, self.mlp_hidden, DIM)
         for p in self.seg.clip.parameters():
             p.requires_grad_(not self.freeze_backbone)
@@ -337,14 +346,17 @@ def _prior_init(head: nn.Module, prior: float, scale: float) -> None:
             last.bias.fill_(float(np.log(prior / (1.0 - prior))))
 
 
-def _processor_size(proc: Any, default: int) -> int:
+def _processor_size(proc: Any, default: int | Sequence[int] | None) -> int:
     """The square input size of a CLIPSeg processor (its image processor's height, or
-    shortest_edge), else `default`. size is a dict or transformers' SizeDict."""
+    shortest_edge), else `default` (the vision config's image_size, which must then be one
+    number). size is a dict or transformers' SizeDict."""
     size = getattr(getattr(proc, "image_processor", None), "size", None)
     for key in ("height", "shortest_edge"):
         v = size.get(key) if isinstance(size, Mapping) else getattr(size, key, None)
         if v:
             return int(v)
+    if default is None or isinstance(default, Sequence):
+        raise ValueError(f"the processor gives no input size and the vision config's image_size is {default!r}")
     return int(default)
 
 
@@ -366,7 +378,7 @@ def _build_clipseg(req: BuildRequest) -> AffordanceModel:
     if given:
         raise ValueError(f"option(s) {given} describe a random configuration; with init the model's own is used")
     try:
-        from transformers import AutoProcessor, CLIPSegForImageSegmentation
+        from transformers import AutoProcessor, CLIPSegForImageSegmentation, CLIPSegTextConfig, CLIPSegVisionConfig
 
         seg = CLIPSegForImageSegmentation.from_pretrained(req.init, local_files_only=True)
         proc = AutoProcessor.from_pretrained(req.init, local_files_only=True)
@@ -375,14 +387,17 @@ def _build_clipseg(req: BuildRequest) -> AffordanceModel:
             f"could not load CLIPSeg from {req.init!r} with local files only (nothing is downloaded): give a "
             f"folder holding the model, its tokenizer and its image processor (save_pretrained), or a model "
             f"name already in the local cache. {type(e).__name__}: {e}") from e
-    max_len = o.max_text_length or int(seg.config.text_config.max_position_embeddings)
-    tok = HFTokenizer(proc.tokenizer, max_len)
+    # CLIPSegConfig types its sub-configs as dict | config | None; a built one holds configs
+    text_cfg, vision_cfg = seg.config.text_config, seg.config.vision_config
+    assert isinstance(text_cfg, CLIPSegTextConfig) and isinstance(vision_cfg, CLIPSegVisionConfig)
+    max_len = o.max_text_length or int(text_cfg.max_position_embeddings)
+    hf_tok = HFTokenizer(proc.tokenizer, max_len)
     ip = getattr(proc, "image_processor", None)
     mean = tuple(getattr(ip, "image_mean", None) or CLIP_MEAN)
     std = tuple(getattr(ip, "image_std", None) or CLIP_STD)
-    size = _processor_size(proc, seg.config.vision_config.image_size)
+    size = _processor_size(proc, vision_cfg.image_size)
     freeze = True if o.freeze_backbone is None else o.freeze_backbone
-    return CLIPSegAffordance(seg, tok, size, mean, std, o.mlp_hidden, freeze, source=str(req.init),
+    return CLIPSegAffordance(seg, hf_tok, size, mean, std, o.mlp_hidden, freeze, source=str(req.init),
                              traj_input=o.traj_input)
 
 
@@ -455,6 +470,9 @@ class MDETRAffordance(AffordanceModel):
     transformer-encoder + MLP trajectory head (module docstring)."""
 
     name = "mdetr"
+    mean: torch.Tensor  # (1, 3, 1, 1) buffers
+    std: torch.Tensor
+    mdetr: Any  # MDETR's own model (its repository ships no types): its parts are read by name
 
     def __init__(self, mdetr: nn.Module, nested_tensor: type, opts: MDETROptions):
         super().__init__()
@@ -462,7 +480,7 @@ class MDETRAffordance(AffordanceModel):
         self._nested = nested_tensor
         self.opts = opts
         self.input_size = (int(opts.image_width), int(opts.image_height))
-        d = int(mdetr.transformer.d_model)
+        d = int(self.mdetr.transformer.d_model)
         self.heat_head = _DeconvHead(d, opts.deconv_channels, opts.deconv_layers)
         self.traj_query = nn.Parameter(torch.zeros(1, 1, d))
         layer = nn.TransformerEncoderLayer(d, opts.traj_heads, opts.traj_ff, opts.dropout)

@@ -128,7 +128,7 @@ def prediction_record(row: Mapping[str, Any], heat: np.ndarray, vec: np.ndarray,
     """One tuple-schema row from an input row, the predicted heatmap heat (h, w) in [0, 1] at
     the model's size and the predicted encoding vec (10,) (module docstring)."""
     w, h = int(row["width"]), int(row["height"])
-    full = cv2.resize(np.asarray(heat, dtype=np.float32), (w, h), interpolation=cv2.INTER_LINEAR)  # (H, W)
+    full: np.ndarray = cv2.resize(np.asarray(heat, dtype=np.float32), (w, h), interpolation=cv2.INTER_LINEAR)  # (H, W)
     full = np.clip(full, 0.0, 1.0)
     peak = float(full.max())
     if peak > 0:

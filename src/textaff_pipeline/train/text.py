@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
 __all__ = ["FUNCTION_WORDS", "PARTICLES", "TEXT_MODES", "WordRole", "ablate_text", "texts_for_rows", "word_roles"]
 
@@ -150,13 +150,18 @@ def ablate_text(narration: str, mode: str = "full", verb: str | None = None, nou
     return " ".join(r.word for r in word_roles(narration, verb, noun, tool) if r.role not in drop)
 
 
-def texts_for_rows(rows: list[Mapping[str, object]], mode: str) -> dict[str, str]:
+def _label(value: object) -> str | None:
+    """A row's verb / noun / tool as word_roles takes it: None when empty (as _parts reads it)."""
+    return str(value) if value else None
+
+
+def texts_for_rows(rows: Sequence[Mapping[str, object]], mode: str) -> dict[str, str]:
     """clip_id -> the model's text, from rows with clip_id, text (the narration cleaned for
     learning; rows without it: the narration) and (optionally) verb, noun, tool (the tuple
     schema's columns)."""
     out = {}
     for r in rows:
         text = r.get("text") if r.get("text") is not None else r.get("narration")
-        out[str(r["clip_id"])] = ablate_text(str(text or ""), mode, r.get("verb"), r.get("noun"),
-                                             r.get("tool"))  # type: ignore[arg-type]
+        out[str(r["clip_id"])] = ablate_text(str(text or ""), mode, _label(r.get("verb")), _label(r.get("noun")),
+                                             _label(r.get("tool")))
     return out

@@ -202,8 +202,8 @@ def evaluate_model(model: AffordanceModel, data: TrainData, device: torch.device
         pvec = out.params.float().cpu().numpy()  # (B, 10)
         gvec = batch["params"].numpy()
         for i in range(b):
-            for k, v in heatmap_scores(heat[i], target[i]).items():
-                heat_scores[k].append(v)
+            for name, score in heatmap_scores(heat[i], target[i]).items():
+                heat_scores[name].append(score)
             size = (int(batch["size"][i, 0]), int(batch["size"][i, 1]))
             p = canonical(decode(pvec[i], size, data.a_max_frac, data.b_max_frac))
             g = canonical(decode(gvec[i], size, data.a_max_frac, data.b_max_frac))
@@ -270,10 +270,13 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
         model = model_from_spec(state["spec"], ckpt_dir)
         model.load_state_dict(state["model"])
     model.to(device)
-    kw = dict(texts=texts, batch_size=cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
-              preload_max_mb=cfg.preload_max_mb)
-    train_data = TrainData(cfg.run, train_split, model.input_size, **kw)
-    val_data = TrainData(cfg.run, val_split, model.input_size, **kw)
+
+    def split_data(split: SplitSpec) -> TrainData:
+        return TrainData(cfg.run, split, model.input_size, texts=texts, batch_size=cfg.batch_size, seed=cfg.seed,
+                         num_workers=cfg.num_workers, preload_max_mb=cfg.preload_max_mb)
+
+    train_data = split_data(train_split)
+    val_data = split_data(val_split)
     if len(train_data) == 0:
         raise ValueError(f"the train split of {cfg.run} is empty (val_fraction {cfg.val_fraction})")
     if len(val_data) == 0:
@@ -359,11 +362,11 @@ def train(cfg: TrainConfig, *, on_epoch: Callable[[dict[str, Any]], None] | None
         val = evaluate_model(model, val_data, device, traj_weight=cfg.traj_weight, n_traj_points=cfg.n_traj_points,
                              amp=cfg.amp)
         nb = max(1, int(sums["batches"]))
-        record = {"epoch": epoch + 1, "step": step, "lr": cfg.lr * lr_factor(step - 1, total, cfg.warmup_steps,
-                                                                             cfg.schedule),
-                  "train": {"loss": sums["loss"] / nb, "bce": sums["bce"] / nb, "mse": sums["mse"] / nb,
-                            "batches": int(sums["batches"])},
-                  "val": val, "seconds": round(time.perf_counter() - t0, 3), "device": str(device)}
+        last_lr = cfg.lr * lr_factor(step - 1, total, cfg.warmup_steps, cfg.schedule)
+        record: dict[str, Any] = {"epoch": epoch + 1, "step": step, "lr": last_lr,
+                                  "train": {"loss": sums["loss"] / nb, "bce": sums["bce"] / nb,
+                                            "mse": sums["mse"] / nb, "batches": int(sums["batches"])},
+                                  "val": val, "seconds": round(time.perf_counter() - t0, 3), "device": str(device)}
         history.append(record)
         epoch += 1
         in_epoch = 0
