@@ -71,7 +71,7 @@ def gaussian_heatmap(centre: Sequence[float], sigma: Sequence[float], size: tupl
 
 
 def _row_params(row: Mapping[str, Any]) -> CurveParams | None:
-    vals = [row.get(c) for c in PARAM_COLUMNS]
+    vals: list[Any] = [row.get(c) for c in PARAM_COLUMNS]
     if any(v is None or not np.isfinite(float(v)) for v in vals):
         return None
     return CurveParams(*[float(v) for v in vals])

@@ -181,7 +181,7 @@ class SystemReport:
 
 
 def _params(row: Mapping[str, Any]) -> CurveParams | None:
-    vals = [row.get(c) for c in PARAM_COLUMNS]
+    vals: list[Any] = [row.get(c) for c in PARAM_COLUMNS]
     if any(v is None or not math.isfinite(float(v)) for v in vals):
         return None
     return CurveParams(*[float(v) for v in vals])
@@ -248,6 +248,11 @@ def score_system(system: System, gold: Mapping[str, GoldLabel], cfg: EvalConfig 
 
 
 # ----------------------------------------------------------------------------- the report
+
+
+def _percent(mean: float | None) -> str:
+    """A table cell: a mean in [0, 1] as a percentage, "–" when there is none."""
+    return "–" if mean is None else f"{100.0 * mean:.1f}"
 
 
 @dataclass
@@ -356,7 +361,7 @@ class EvalReport:
             for i, a, _ in groups:
                 n, st = s.stats(i, a)
                 cells.append(str(n))
-                cells += ["–" if st[m].mean is None else f"{100.0 * st[m].mean:.1f}" for m in TABLE_METRICS]
+                cells += [_percent(st[m].mean) for m in TABLE_METRICS]
             out.append("| " + " | ".join(cells) + " |")
         return out
 

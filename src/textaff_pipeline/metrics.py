@@ -137,12 +137,12 @@ def _resize_matrix(n_in: int, n_out: int, kernel: _Kernel) -> np.ndarray:
     """(n_out, n_in) linear map of one axis, built like MATLAB's imresize `contributions`."""
     scale = n_out / n_in
     width = kernel.width
+    h: Callable[[np.ndarray], np.ndarray] = kernel.fn
     if scale < 1.0:  # antialiasing: widen the kernel by 1/scale
-        def h(x: np.ndarray) -> np.ndarray:
+        def widened(x: np.ndarray) -> np.ndarray:
             return scale * kernel.fn(scale * x)
+        h = widened
         width = width / scale
-    else:
-        h = kernel.fn
     u = np.arange(1, n_out + 1) / scale + 0.5 * (1.0 - 1.0 / scale)  # (n_out,) 1-based centres
     left = np.floor(u - width / 2.0)
     taps = int(np.ceil(width)) + 2

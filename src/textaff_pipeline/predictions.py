@@ -53,7 +53,7 @@ def prediction_table(records: Sequence[Mapping[str, Any]]) -> pa.Table:
     """Rows {clip_id, width, height, heatmap: (H, W) float array or PNG bytes or None,
     traj_*: float or None, interaction / verb / narration: optional} -> a table in the tuple
     schema's types, sorted by clip_id. A model writes its predictions this way to be scored."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in records:
         heat = r.get("heatmap")
         if heat is not None and not isinstance(heat, (bytes, bytearray)):
