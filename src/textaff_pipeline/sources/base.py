@@ -82,7 +82,7 @@ def source_names() -> list[str]:
 
 def build_source(name: str, root: str | Path, options: Mapping[str, Any] | None = None) -> Any:
     """Instantiate source `name` on `root`; an option the source does not take is a SourceError."""
-    cls = get_source(name)
+    cls: type[Any] = get_source(name)
     opts = dict(options or {})
     params = inspect.signature(cls.__init__).parameters
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())

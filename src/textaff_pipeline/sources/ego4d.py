@@ -160,7 +160,7 @@ def _annotated_frames(action: dict[str, Any], offset: int, size: tuple[int, int]
         boxes = []
         for b in fr.get("boxes") or ():
             bb = (b or {}).get("bbox") or {}
-            vals = [bb.get(k) for k in ("x", "y", "width", "height")]
+            vals: list[Any] = [bb.get(k) for k in ("x", "y", "width", "height")]  # JSON, checked next
             if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals) or vals[2] <= 0 or vals[3] <= 0:
                 continue
             x, y, w, h = (float(v) for v in vals)
@@ -326,8 +326,9 @@ class Ego4DSource:
             meta = video.get("video_metadata") or {}
             fps = meta.get("fps")
             fps = float(fps) if isinstance(fps, (int, float)) and fps > 0 else None
-            size = (meta.get("width"), meta.get("height"))
-            size = (int(size[0]), int(size[1])) if all(isinstance(v, int) and v > 0 for v in size) else None
+            width, height = meta.get("width"), meta.get("height")
+            size = ((int(width), int(height)) if isinstance(width, int) and width > 0
+                    and isinstance(height, int) and height > 0 else None)
             det_file = self.root / "detections" / f"{uid}.jsonl"
             det = str(det_file) if det_file.is_file() else None
             intervals = video.get("annotated_intervals")
@@ -335,6 +336,7 @@ class Ego4DSource:
                 raise SourceError(f"{fho.name}: video {uid}: key 'annotated_intervals' must be a list")
             for ii, interval in enumerate(intervals):
                 interval = interval or {}
+                where: tuple[str | None, str | None]  # (detections file, its numbering: "video" = the full video's)
                 actions = interval.get("narrated_actions")
                 if not isinstance(actions, list):
                     raise SourceError(f"{fho.name}: video {uid} interval {ii}: key 'narrated_actions' must be a list")

@@ -67,7 +67,7 @@ EPIC_COLUMNS = (
     "all_noun_classes",
 )
 VIDEO_INFO_COLUMNS = ("video_id", "duration", "fps", "resolution")
-SPLIT_FILES = {"train": ("EPIC_100_train.csv",), "validation": ("EPIC_100_validation.csv",)}
+SPLIT_FILES: dict[str, tuple[str, ...]] = {"train": ("EPIC_100_train.csv",), "validation": ("EPIC_100_validation.csv",)}
 SPLIT_FILES["all"] = SPLIT_FILES["train"] + SPLIT_FILES["validation"]
 MEDIA = ("auto", "video", "frames")
 FRAME_PATTERN = "frame_{:010d}.jpg"
