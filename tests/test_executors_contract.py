@@ -16,7 +16,6 @@ and the rows equal those the local executor writes in one plain launch.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import threading
 import time
@@ -24,59 +23,20 @@ from pathlib import Path
 
 import pytest
 
-from textaff_pipeline.build import BuildSpec, open_run
-from textaff_pipeline.config import load_config
 from textaff_pipeline.executors.base import (ExecutorConfig, LocalSettings, RaySettings, SlurmSettings,
                                              create_executor, pid_alive, progress_dir, read_progress,
                                              run_with_retries)
 from textaff_pipeline.io.layout import RunLayout
-from textaff_pipeline.state import pending_units, read_tuples, run_status
+from textaff_pipeline.state import pending_units, run_status
+
+from contract import FAILING_UNIT, HIDDEN_VIDEO, N_CLIPS, OVERRIDES, open_contract_run, signature  # noqa: F401
 
 pytestmark = pytest.mark.slow
-
-ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT / "data_samples" / "local"
-N_CLIPS = 3  # one clip per shard; the third clip is the only one of its video
-OVERRIDES = {"homography.feature": "orb", "classify.use_embedding": False, "shard_size": 1,
-             "max_error_rate": 0.0}  # a unit with a failed clip is a failed unit
-FAILING_UNIT = "00002"
-HIDDEN_VIDEO = "synth1_v01.mp4"
-
 
 def _executor_config(kind: str) -> ExecutorConfig:
     return ExecutorConfig(kind=kind, local=LocalSettings(workers=2),
                           slurm=SlurmSettings(cluster="local", array_parallelism=2, time_min=10, poll_s=0.1),
                           ray=RaySettings(num_cpus=2, object_store_mb=100))
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data") / "local"
-    shutil.copytree(SAMPLES, root)
-    return root
-
-
-def _open(run: Path, dataset: Path) -> tuple[RunLayout, str]:
-    layout, chash, _ = open_run(run, load_config(None, OVERRIDES), BuildSpec("local", str(dataset), limit=N_CLIPS))
-    return layout, chash
-
-
-def _signature(run: Path) -> list[tuple]:
-    cols = ["clip_id", "traj_x0", "traj_y0", "traj_theta", "traj_b", "contact_points", "heatmap", "image"]
-    return [(r["clip_id"], round(r["traj_x0"], 6), round(r["traj_y0"], 6), round(r["traj_theta"], 6),
-             round(r["traj_b"], 6), len(r["contact_points"]), hash(r["heatmap"]), hash(r["image"]))
-            for r in read_tuples(run, columns=cols).to_pylist()]
-
-
-@pytest.fixture(scope="module")
-def baseline(tmp_path_factory, dataset) -> list[tuple]:
-    run = tmp_path_factory.mktemp("baseline")
-    layout, chash = _open(run, dataset)
-    results, problems = create_executor(ExecutorConfig(kind="local")).run(layout.root, pending_units(layout, chash))
-    assert not problems and len(results) == N_CLIPS
-    sig = _signature(run)
-    assert len(sig) == N_CLIPS
-    return sig
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +102,7 @@ def _join(t: threading.Thread, out: dict, timeout: float = 120.0):
 
 
 @pytest.mark.parametrize("kind", ["local", "slurm", "ray"])
-def test_executor_contract(kind, dataset, baseline, tmp_path, request):
+def test_executor_contract(kind, contract_data, contract_rows, tmp_path, request):
     if kind == "ray":
         request.getfixturevalue("ray_runtime")
     if kind == "slurm":
@@ -150,10 +110,10 @@ def test_executor_contract(kind, dataset, baseline, tmp_path, request):
     ex = create_executor(_executor_config(kind))
     assert ex.name == kind
     run = tmp_path / f"run-{kind}"
-    layout, chash = _open(run, dataset)
+    layout, chash = open_contract_run(run, contract_data)
     units = pending_units(layout, chash)
     assert [u.name for u in units] == ["00000", "00001", "00002"]
-    video = dataset / "videos" / HIDDEN_VIDEO
+    video = contract_data / "videos" / HIDDEN_VIDEO
     hidden = video.with_name("." + HIDDEN_VIDEO + ".hidden")
 
     # 1. two launches at once over the same units, one video missing
@@ -208,4 +168,4 @@ def test_executor_contract(kind, dataset, baseline, tmp_path, request):
     assert _log_count(layout, FAILING_UNIT, f"unit {FAILING_UNIT} done") == 1
     assert not pending_units(layout, chash)
     assert read_progress(run) == [] and not list(progress_dir(layout).glob("*.json"))
-    assert _signature(run) == baseline
+    assert signature(run) == contract_rows

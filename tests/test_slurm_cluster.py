@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import threading
@@ -30,9 +29,9 @@ import yaml
 import slow_clips
 import slow_once
 from helpers import textaff
-from slurm_cluster import PARTITION, queue, slurm_cluster  # noqa: F401 - the session fixture
-from test_executors_contract import (FAILING_UNIT, HIDDEN_VIDEO, N_CLIPS, OVERRIDES, _in_thread, _join, _log_count,
-                                     _open, _signature, baseline, dataset)  # noqa: F401 - fixtures
+from contract import FAILING_UNIT, HIDDEN_VIDEO, open_contract_run, signature
+from slurm_cluster import PARTITION, queue
+from test_executors_contract import _in_thread, _join, _log_count
 from textaff_pipeline.executors.base import (ExecutorConfig, SlurmSettings, create_executor, progress_dir,
                                              read_progress, run_with_retries)
 from textaff_pipeline.io.layout import RunLayout
@@ -107,13 +106,13 @@ def _no_requeue_delay():
         t.join()
 
 
-def test_contract_on_a_real_cluster(slurm_cluster, hooks, dataset, baseline, tmp_path, monkeypatch):
+def test_contract_on_a_real_cluster(slurm_cluster, hooks, contract_data, contract_rows, tmp_path, monkeypatch):
     ex = create_executor(ExecutorConfig(kind="slurm", slurm=_settings()))
     run = tmp_path / "run-slurm"
-    layout, chash = _open(run, dataset)
+    layout, chash = open_contract_run(run, contract_data)
     units = pending_units(layout, chash)
     assert [u.name for u in units] == ["00000", "00001", "00002"]
-    video = dataset / "videos" / HIDDEN_VIDEO
+    video = contract_data / "videos" / HIDDEN_VIDEO
     hidden = video.with_name("." + HIDDEN_VIDEO + ".hidden")
 
     # 1. two launches at once over the same units, one video missing; 2. a retry round
@@ -152,7 +151,10 @@ def test_contract_on_a_real_cluster(slurm_cluster, hooks, dataset, baseline, tmp
     # limit, USR2 comes before it, submitit checkpoints and requeues it, the requeued run finishes
     hooks.write_text("150")
     starts = _log_count(layout, FAILING_UNIT, f"unit {FAILING_UNIT}: 1 clips")
-    limited = create_executor(ExecutorConfig(kind="slurm", slurm=_settings(time_min=1, signal_delay_s=30)))
+    # (a requeue takes the task out of the queue for a moment and the requeued run starts with no
+    # heartbeat yet: on a loaded machine that outlasts the 15 s above, so this launch waits longer)
+    limited = create_executor(ExecutorConfig(kind="slurm", slurm=_settings(time_min=1, signal_delay_s=30,
+                                                                           gone_after_s=90)))
     with _no_requeue_delay():
         res, prob = run_with_retries(limited, layout.root, pending_units(layout, chash))
     assert not prob and [r.unit for r in res] == [FAILING_UNIT], prob
@@ -163,10 +165,11 @@ def test_contract_on_a_real_cluster(slurm_cluster, hooks, dataset, baseline, tmp
     assert _log_count(layout, FAILING_UNIT, f"unit {FAILING_UNIT} done") == 1
     assert not pending_units(layout, chash)
     assert not list(progress_dir(layout).glob("*.json"))
-    assert _signature(run) == baseline
+    assert signature(run) == contract_rows
 
 
-def test_cancelled_array_build_returns_with_the_units_pending(slurm_cluster, hooks, dataset, tmp_path, monkeypatch):
+def test_cancelled_array_build_returns_with_the_units_pending(slurm_cluster, hooks, contract_data, tmp_path,
+                                                               monkeypatch):
     n = 6
     cluster_yaml = tmp_path / "cluster.yaml"
     cluster_yaml.write_text(yaml.safe_dump({"kind": "slurm", "slurm": {
@@ -175,7 +178,7 @@ def test_cancelled_array_build_returns_with_the_units_pending(slurm_cluster, hoo
         "setup": [f"source {Path(sys.executable).parent / 'activate'}"]}}))
     run = tmp_path / "run"
     monkeypatch.setenv(slow_clips.SLOW_ENV, "4")
-    args = ["build", dataset, "--out", run, "--executor-config", cluster_yaml, "--limit", n, "--shard-size", 1,
+    args = ["build", contract_data, "--out", run, "--executor-config", cluster_yaml, "--limit", n, "--shard-size", 1,
             "--set", "homography.feature=orb", "--set", "classify.use_embedding=false"]
     proc = subprocess.Popen([sys.executable, "-m", "textaff_pipeline.cli", *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -219,9 +222,9 @@ def _config_hash(run: Path) -> str:
     return load_run_config(RunLayout(run))[1]
 
 
-def test_status_shows_a_stopped_heartbeat_from_another_host_as_stale(tmp_path, dataset):
+def test_status_shows_a_stopped_heartbeat_from_another_host_as_stale(tmp_path, contract_data):
     run = tmp_path / "run"
-    layout, chash = _open(run, dataset)
+    layout, chash = open_contract_run(run, contract_data)
     progress_dir(layout).mkdir(parents=True, exist_ok=True)
     old = time.time() - 600
     (progress_dir(layout) / "00001.json").write_text(json.dumps({

@@ -133,7 +133,7 @@ def test_epic_bad_rows_are_refused(tmp_path):
     text = path.read_text()
     bad = text.replace("00:00:09.12,506,547,open door", "00:00:08.00,506,547,open door")  # stop < start
     path.write_text(bad)
-    line = next(i for i, l in enumerate(bad.splitlines(), 1) if l.startswith("P26_33_1,"))
+    line = next(i for i, ln in enumerate(bad.splitlines(), 1) if ln.startswith("P26_33_1,"))
     with pytest.raises(SourceError, match=rf"EPIC_100_validation.csv:{line}.*t_inter=8.0 must be greater"):
         EpicSource(root).validate()
     path.write_text(text.replace("['muffin']", "[muffin"))
