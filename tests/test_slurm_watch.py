@@ -6,7 +6,6 @@ where there is no Slurm (tests/test_slurm_cluster.py runs the same against a rea
 from __future__ import annotations
 
 import stat
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
