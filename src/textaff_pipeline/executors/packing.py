@@ -12,14 +12,10 @@ over `shard_size` clips; a clip costlier than `max_cost` gets a shard of its own
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Sequence
 
-import pyarrow.parquet as pq
 
 from ..config import FramesConfig, RunConfig
-from ..io.layout import RunLayout
 from ..types import ClipRef
 
 
@@ -66,32 +62,3 @@ def max_cost_for(time_limit_min: float, seconds_per_cost: float, setup_s: float 
     budget = max(0.0, time_limit_min * 60.0 - setup_s) * safety
     return max(1, int(budget / seconds_per_cost))
 
-
-def measured_seconds_per_cost(run_dir: str | Path) -> float | None:
-    """Seconds per unit of cost over the finished shards of a run (e.g. a pilot run on a few
-    hundred clips on the target nodes): sum of the shards' stats seconds / sum of their costs.
-    None when nothing is finished."""
-    from ..state import load_refs, load_run_config, read_manifest
-
-    layout = RunLayout(Path(run_dir))
-    cfg, _ = load_run_config(layout)
-    manifest = read_manifest(layout)
-    seconds = cost = 0.0
-    for sid, clip_ids in manifest.items():
-        unit = layout.unit(sid)
-        if not (layout.done(unit).is_file() and layout.stats(unit).is_file()):
-            continue
-        seconds += float(json.loads(layout.stats(unit).read_text())["seconds"])
-        cost += sum(clip_cost(r, cfg.frames) for r in load_refs(layout, clip_ids))
-    return seconds / cost if cost else None
-
-
-def manifest_costs(run_dir: str | Path) -> dict[int, int]:
-    """Cost of each shard of a run's frozen manifest."""
-    from ..state import load_refs, load_run_config
-
-    layout = RunLayout(Path(run_dir))
-    cfg, _ = load_run_config(layout)
-    t = pq.read_table(layout.manifest).to_pydict()
-    refs = load_refs(layout, t["clip_id"])
-    return shard_costs(refs, t["shard_id"], cfg)

@@ -96,14 +96,3 @@ def _json_default(o: Any) -> Any:
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
-
-def clean_stale_temps(folder: str | Path) -> int:
-    """Remove temp files a killed writer left behind. Returns how many were removed."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return 0
-    n = 0
-    for p in folder.glob(TMP_PREFIX + "*"):
-        p.unlink(missing_ok=True)
-        n += 1
-    return n

@@ -128,17 +128,6 @@ def debug_dir(run_dir: str | Path, clip_id: str) -> Path:
     return RunLayout(Path(run_dir)).debug(clip_id)
 
 
-def read_clip_numbers(run_dir: str | Path, clip_id: str) -> dict[str, Any] | None:
-    """The clip's numbers.json, or None when the clip has no debug folder (or an unreadable one)."""
-    import json
-
-    p = debug_dir(run_dir, clip_id) / NUMBERS_FILE
-    try:
-        return json.loads(p.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 # ----------------------------------------------------------------------------- small helpers
 
 def _box_list(b: Box | None) -> list[float] | None:
@@ -389,7 +378,8 @@ def _panel_obs(state: ClipState, cfg: RunConfig, out: ClipDebug) -> None:
         "contact_points": state.contact_points, "heatmap_peak_xy": heat_peak,
         "gmm_components": q.gmm_components, "gmm_loglik": q.gmm_loglik,
         "trajectory": state.trajectory, "trajectory_t": state.trajectory_t,
-        "fit": None if state.traj_params is None else {**dataclasses.asdict(state.traj_params), "rmse": state.traj_rmse},
+        "fit": (None if state.traj_params is None
+                else {**dataclasses.asdict(state.traj_params), "rmse": state.traj_rmse}),
         "curve_start": None if curve is None else curve[0],
         "curve_end": None if curve is None else curve[-1],
     }

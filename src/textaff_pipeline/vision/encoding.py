@@ -73,11 +73,3 @@ def decode(vec: np.ndarray, size: tuple[int, int], a_max_frac: float = 1.0, b_ma
         phi=ang(v[8], v[9]),
     )
 
-
-def encode_batch(
-    params: list[CurveParams], size: tuple[int, int], a_max_frac: float = 1.0, b_max_frac: float = 1.0
-) -> np.ndarray:
-    """encode for many curves -> (N, 10)."""
-    if not params:
-        return np.zeros((0, DIM))
-    return np.stack([encode(p, size, a_max_frac, b_max_frac) for p in params])

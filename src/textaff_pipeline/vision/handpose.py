@@ -73,11 +73,6 @@ def hand_mask(lm: np.ndarray, shape: tuple[int, int], width_frac: float = 0.22) 
     return m.astype(bool)
 
 
-def fingertip_points(lm: np.ndarray) -> np.ndarray:
-    """(5, 2): the five fingertips."""
-    return np.asarray(lm, dtype=np.float64).reshape(N_LANDMARKS, 2)[list(FINGERTIPS)]
-
-
 def similarity_between(a: np.ndarray, b: np.ndarray, ransac_frac: float = 0.08) -> np.ndarray | None:
     """The similarity (2, 3) taking hand pose a to hand pose b, fitted with RANSAC to the rigid
     landmarks (palm and finger roots; the threshold is ransac_frac x the hand's scale), or None.

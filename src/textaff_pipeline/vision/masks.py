@@ -11,7 +11,7 @@ from typing import Iterable
 
 import numpy as np
 
-from ..types import Box, FrameDetections
+from ..types import Box
 
 USE = 255
 IGNORE = 0
@@ -37,24 +37,6 @@ def boxes_mask(shape: tuple[int, int], boxes: Iterable[Box], pad_px: float = 0.0
     return mask
 
 
-def detections_mask(
-    shape: tuple[int, int],
-    detections: FrameDetections | None,
-    pad_px: float = 0.0,
-    include_objects: bool = True,
-) -> np.ndarray:
-    """The feature mask of one frame: its hand boxes (and, by default, its object boxes) cut out.
-
-    shape: (H, W). `detections` of None (no detections for that frame) gives an all-255 mask.
-    """
-    boxes: list[Box] = []
-    if detections is not None:
-        boxes.extend(h.box for h in detections.hands)
-        if include_objects:
-            boxes.extend(o.box for o in detections.objects)
-    return boxes_mask(shape, boxes, pad_px)
-
-
 def box_region(shape: tuple[int, int], box: Box, pad_px: float = 0.0) -> np.ndarray:
     """(H, W) bool, True inside `box` grown by `pad_px` (clipped to the image): the inverse
     use of a box, for selecting a region rather than cutting it out."""
@@ -72,9 +54,3 @@ def combine(*masks: np.ndarray | None) -> np.ndarray | None:
         out = m8 if out is None else np.minimum(out, m8)
     return out
 
-
-def usable_fraction(mask: np.ndarray | None) -> float:
-    """Share of pixels a feature mask lets through (1.0 for None)."""
-    if mask is None:
-        return 1.0
-    return float(np.count_nonzero(mask)) / float(mask.size)
