@@ -168,10 +168,10 @@ def run_unit_locked(run_dir: str | Path, unit_name: str,
         stage_time: dict[str, float] = {}
         stage_fail: dict[str, int] = {}
         if saved is not None:  # the clips the cpu pass failed are failed clips of this unit
-            for e in saved.errors:
-                errors.append(e)
+            for rec in saved.errors:
+                errors.append(rec)
                 if on_clip is not None:
-                    on_clip(e.clip_id, False)
+                    on_clip(rec.clip_id, False)
         for ref in run_refs:
             seed = clip_seed(cfg.seed, ref.clip_id)
             start = None if saved is None else restore_state(saved.rows[ref.clip_id], ref, seed)

@@ -146,9 +146,10 @@ class _ProgressWriter:
 
     def __init__(self, layout: RunLayout, unit: str, executor: str, pass_name: str = ALL):
         self.path = layout.progress(unit)
-        self.doc = {"unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
-                    "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
-                    "clips_done": 0, "clips_failed": 0, "pass_name": pass_name}
+        self.doc: dict[str, Any] = {
+            "unit": unit, "executor": executor, "host": socket.gethostname(), "pid": os.getpid(),
+            "job_id": _scheduler_job_id(), "started_at": time.time(), "updated_at": time.time(),
+            "clips_done": 0, "clips_failed": 0, "pass_name": pass_name}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._beat: threading.Thread | None = None

@@ -208,7 +208,7 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
     run_dir = str(run_dir)
     if workers <= 1:
         limit_threads()
-        outcomes = []
+        outcomes: list[ShardOutcome] = []
         for u in units:
             try:
                 outcomes.append(run_shard(run_dir, u.name, on_clip=on_clip, executor="local", pass_name=pass_name))
@@ -216,7 +216,7 @@ def run_local(run_dir: str | Path, units: Sequence[Unit], workers: int = 1,
                 raise Interrupted([u.name]) from e
         return collect(outcomes)
 
-    outcomes: list[ShardOutcome] = []
+    outcomes = []
     todo = deque(u.name for u in units)
     pool = _Pool(mp.get_context("spawn"))  # no fork of a process holding OpenCV / torch thread pools
     stopped = True
