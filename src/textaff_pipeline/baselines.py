@@ -131,8 +131,8 @@ def baseline_names() -> tuple[str, ...]:
 def _centre_heatmap(row: Mapping[str, Any], cfg: BaselineConfig) -> np.ndarray:
     w, h = int(row["width"]), int(row["height"])
     f = cfg.centre_sigma_frac
-    return gaussian_heatmap(((w - 1) / 2.0, (h - 1) / 2.0), (max(f * w, cfg.min_sigma_px), max(f * h, cfg.min_sigma_px)),
-                            (w, h))
+    sigma = (max(f * w, cfg.min_sigma_px), max(f * h, cfg.min_sigma_px))
+    return gaussian_heatmap(((w - 1) / 2.0, (h - 1) / 2.0), sigma, (w, h))
 
 
 @register_baseline("centre-prior")

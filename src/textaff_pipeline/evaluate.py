@@ -211,8 +211,8 @@ def score_system(system: System, gold: Mapping[str, GoldLabel], cfg: EvalConfig 
         row, g = by_id[cid], gold[cid]
         gw, gh = g.size
         pw, ph = int(row["width"]), int(row["height"])
-        clip = ClipScore(cid, g.interaction, action_group(g.verb or row.get("verb"), g.narration or row.get("narration")),
-                         {}, resized=(pw, ph) != (gw, gh))
+        group = action_group(g.verb or row.get("verb"), g.narration or row.get("narration"))
+        clip = ClipScore(cid, g.interaction, group, {}, resized=(pw, ph) != (gw, gh))
         resized += int(clip.resized)
         heat_bytes = row.get("heatmap")
         if heat_bytes is None:

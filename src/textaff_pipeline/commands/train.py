@@ -33,7 +33,8 @@ def register(app: typer.Typer) -> None:
                                            "model name (local files only); for mdetr an MDETR checkpoint (.pth). "
                                            "Default: a random (tiny) configuration."),
         model_opt: list[str] = typer.Option([], "--model-opt", help="Model option key=value (CLIPSegOptions / "
-                                            "MDETROptions fields, e.g. image_size=96, traj_input=cls+text, code=/path/to/mdetr)."),
+                                            "MDETROptions fields, e.g. image_size=96, traj_input=cls+text, "
+                                            "code=/path/to/mdetr)."),
         text: str = typer.Option("full", "--text", help="Text ablation: full | no-verb | no-object | no-text."),
         epochs: int = typer.Option(10, "--epochs", "-e"),
         batch_size: int = typer.Option(16, "--batch-size", "-b"),
@@ -61,7 +62,8 @@ def register(app: typer.Typer) -> None:
         from ..train.trainer import TrainConfig, TrainConfigMismatch, format_record, train
 
         cfg = TrainConfig(
-            run=str(run), out=str(out), model=model, init=init, model_options=parse_sets(model_opt, "--model-opt"), text_mode=text,
+            run=str(run), out=str(out), model=model, init=init, model_options=parse_sets(model_opt, "--model-opt"),
+            text_mode=text,
             epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, warmup_steps=warmup,
             schedule=schedule, traj_weight=traj_weight, val_fraction=val_fraction, split_seed=split_seed, seed=seed,
             num_workers=workers, device=device, amp=amp, max_steps=max_steps, save_every=save_every,

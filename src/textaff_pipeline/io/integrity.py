@@ -18,7 +18,6 @@ the remedy (`textaff verify RUN --repair`, which moves the unit aside so the nex
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 from typing import Mapping, Sequence
 

@@ -6,10 +6,11 @@ given a hint box: the hand box for hands; for tools the held tool's detected box
 other than the target that overlaps the hand box), or, when none is detected, the hand box grown
 by `contact.tool_grow` on each side. A hand found by a hand model (detector "hands") brings its
 21 landmarks: the offline segmenter then takes the hand's silhouette from them (palm and finger
-segments, refined by the clip's own hand colours), as the paper takes Lang-SAM's hand mask. "offline" (default) segments skin pixels inside the hint box
-for hands and, for tools, the hint box minus the hand's skin pixels (a tool has no fixed colour,
-and a wooden one passes the skin rule); "langsam" is
-the paper's Lang-SAM, prompted with "hand" or the tool's name (local checkpoints).
+segments, refined by the clip's own hand colours), as the paper takes Lang-SAM's hand mask.
+Otherwise "offline" (default) segments skin pixels inside the hint box for hands and, for tools,
+the hint box minus the hand's skin pixels (a tool has no fixed colour, and a wooden one passes
+the skin rule); "langsam" is the paper's Lang-SAM, prompted with "hand" or the tool's name
+(local checkpoints).
 """
 
 from __future__ import annotations
