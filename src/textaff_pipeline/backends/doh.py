@@ -395,7 +395,8 @@ class DOHDetector:
         torch, cfg = self.torch, self.cfg
         blob, scale = self._blob(np.asarray(rgb))  # (H', W', 3)
         hh, ww = blob.shape[:2]
-        im_data = torch.from_numpy(np.ascontiguousarray(blob.transpose(2, 0, 1)))[None].to(self.device)  # (1, 3, H', W')
+        chw = np.ascontiguousarray(blob.transpose(2, 0, 1))  # (3, H', W')
+        im_data = torch.from_numpy(chw)[None].to(self.device)  # (1, 3, H', W')
         im_info = torch.tensor([[hh, ww, scale]], dtype=torch.float32, device=self.device)  # (1, 3)
         gt_boxes = torch.zeros((1, 1, 5), dtype=torch.float32, device=self.device)
         num_boxes = torch.zeros((1,), dtype=torch.int64, device=self.device)

@@ -19,8 +19,9 @@ model is installed, else the colour detector "offline").
    in most of the decided frames after it).
 4. The object's box on every frame: the parts found after the grasp (the fingers hide a
    different part in each frame) carried back into the grasp frame by the hand's similarity and
-   pooled (a pixel seen in `pool_share` of those frames), with the fingers that cover it; that box carried along by the hand's similarity after the grasp, and back through the
-   camera before it (the object rests in the world until the hand takes it).
+   pooled (a pixel seen in `pool_share` of those frames), with the fingers that cover it; that
+   box carried along by the hand's similarity after the grasp, and back through the camera
+   before it (the object rests in the world until the hand takes it).
 5. Contact: the hand holding it is "portable" from `contact_lead` frames before the grasp on,
    with offset = object centre - hand centre; other hands "none".
 A clip where nothing at the fingertips ever moves with the hand (a pressed button, a touched
@@ -80,7 +81,8 @@ class HandObjectDetector:
 
     def __init__(self, offline_scale: float = 0.5, hand_mode: str = "image", hand_complexity: int = 0,
                  hand_upscale: float = 1.5, hand_min_confidence: float = 0.5,
-                 offline_max_hands: int = 2, hand_pre_frames: int = 6, hand_min_dt: float = 0.1, params: HandObjectParams | None = None,
+                 offline_max_hands: int = 2, hand_pre_frames: int = 6, hand_min_dt: float = 0.1,
+                 params: HandObjectParams | None = None,
                  model: Any = None):
         self.scale = float(offline_scale)
         self.pre_frames = int(hand_pre_frames)  # < 0: every frame

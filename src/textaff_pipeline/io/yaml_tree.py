@@ -88,7 +88,7 @@ def build_tree(cls: type, data: Mapping[str, Any], words: Words, check: Optional
         if sub is not None and dataclasses.is_dataclass(sub):
             if not isinstance(value, dict):
                 raise words.error(f"{words.key} {where}{key} must be a mapping, got {value!r}")
-            kwargs[key] = build_tree(sub, value, words, check, f"{where}{key}.")  # type: ignore[arg-type]
+            kwargs[key] = build_tree(sub, value, words, check, f"{where}{key}.")
             continue
         if check is not None:
             check(f"{where}{key}", hints[key], value)

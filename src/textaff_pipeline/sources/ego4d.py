@@ -219,7 +219,8 @@ class Ego4DSource:
             if not p.is_file():
                 raise SourceError(f"{p}: not found (option {option})")
             return p
-        dirs = (self.root / "v2" / "annotations", self.root / "v1" / "annotations", self.root / "annotations", self.root)
+        dirs = (self.root / "v2" / "annotations", self.root / "v1" / "annotations", self.root / "annotations",
+                self.root)
         return first_existing(d / n for n in names for d in dirs if (d / n).is_file())
 
     # ------------------------------------------------------------------ narration.json
@@ -275,7 +276,8 @@ class Ego4DSource:
             chosen = next((rows for rows in passes.values() if any(same(n) for n in rows)), None)
         if chosen is None:
             return None
-        pos = next((i for i, n in enumerate(chosen) if same(n) and (ann is None or n.annotation_uid in (ann, None))), None)
+        pos = next((i for i, n in enumerate(chosen)
+                    if same(n) and (ann is None or n.annotation_uid in (ann, None))), None)
         if pos is None:
             pos = next((i for i, n in enumerate(chosen) if same(n)), None)
         if pos is None:  # the narration itself is not listed: the ones strictly before its time
@@ -311,7 +313,8 @@ class Ego4DSource:
             raise SourceError(f"ego4d: option videos={self.videos!r}; expected one of {list(VIDEOS)}")
         fho = self._resolve(self.annotations, ("fho_main.json", "fho.json"), "annotations")
         if fho is None:
-            raise SourceError(f"{self.root / 'v2' / 'annotations' / 'fho_main.json'}: not found (nor under annotations/ or root)")
+            raise SourceError(f"{self.root / 'v2' / 'annotations' / 'fho_main.json'}: not found "
+                              "(nor under annotations/ or root)")
         narr = self._read_narrations(self._resolve(self.narrations, ("narration.json",), "narrations"))
         data = _load_json(fho)
         refs: list[tuple[float, ClipRef]] = []  # (full-video t_obs, ref)
@@ -362,7 +365,8 @@ class Ego4DSource:
         if self.skipped:
             log.info("ego4d: skipped actions: %s", dict(self.skipped))
         if self.context_unmatched:
-            log.warning("ego4d: %d actions' narrations not found in narration.json (no context)", self.context_unmatched)
+            log.warning("ego4d: %d actions' narrations not found in narration.json (no context)",
+                        self.context_unmatched)
         if missing_videos:
             log.warning("ego4d: %d %s files not found on disk, e.g. %s (their actions become error rows)",
                         len(missing_videos), "canonical clip" if self.videos == "clips" else "video",

@@ -285,7 +285,8 @@ class EpicSource:
             if not p.is_file():
                 raise SourceError(f"{p}: video info CSV not found (option video_info)")
             return p
-        return first_existing([self.root / "EPIC_100_video_info.csv"] + [c.parent / "EPIC_100_video_info.csv" for c in csv_paths])
+        return first_existing([self.root / "EPIC_100_video_info.csv"]
+                              + [c.parent / "EPIC_100_video_info.csv" for c in csv_paths])
 
     def rows(self) -> list[EpicAction]:
         """The parsed CSV rows (validated), in file order."""
@@ -324,7 +325,8 @@ class EpicSource:
         check_unique(((a.narration_id, a.where) for a in actions), "narration_id")
         missing_info = sorted({a.video_id for a in actions} - set(info))
         if info and missing_info:
-            log.warning("epic: %d videos not in video_info (fps from container): %s", len(missing_info), missing_info[:5])
+            log.warning("epic: %d videos not in video_info (fps from container): %s", len(missing_info),
+                        missing_info[:5])
         self._actions, self._info = actions, info
 
     # ------------------------------------------------------------------ locating files
