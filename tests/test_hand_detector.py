@@ -20,8 +20,10 @@ GRASP = 4  # the object rests in frames 0..3 and moves with the hand from frame 
 STEP = np.array([14.0, -5.0])  # px per frame, hand and object together after the grasp
 
 
-def _scene():
-    """-> frames T x (H, W, 3) uint8, the object's true box per frame, the hand's landmarks."""
+def _scene(approach_px: float = 30.0):
+    """-> frames T x (H, W, 3) uint8, the object's true box per frame, the hand's landmarks. The
+    hand comes in from the right at approach_px a frame (its fingertips off the object until the
+    frame before the lift when approach_px is large), then carries the object."""
     rng = np.random.default_rng(3)
     bg = cv2.GaussianBlur(rng.integers(0, 255, (H, W, 3)).astype(np.uint8), (0, 0), 1.5)
     obj = cv2.GaussianBlur(rng.integers(0, 255, (34, 34, 3)).astype(np.uint8), (0, 0), 1.0)
@@ -38,7 +40,7 @@ def _scene():
         f[y:y + 34, x:x + 34] = obj
         frames.append(f)
         boxes.append(Box(x - 0.5, y - 0.5, x + 33.5, y + 33.5))
-        approach = np.array([6.0, 0.0]) * min(0, k - GRASP + 1)  # still coming in before the grasp
+        approach = np.array([-approach_px, 0.0]) * min(0, k - GRASP + 1)  # still coming in before the grasp
         grip = tl + np.array([30.0, 17.0]) + approach
         lm = lm0 - tips + grip
         hands.append(lm)
@@ -136,3 +138,16 @@ def test_frames_closer_than_min_dt_are_skipped_and_interpolated():
     assert seen == [6]
     for k in (1, 5, 7):  # interpolated from the neighbours (the hand moves linearly there)
         np.testing.assert_allclose(np.asarray(det[k].hands[0].landmarks), hands[k], atol=1e-6)
+
+
+def test_a_hand_whose_fingertips_rest_on_the_object_before_the_lift_is_in_contact_there():
+    from textaff_pipeline.backends.hand_detector import HandObjectParams
+
+    p = HandObjectParams(contact_lead=0)  # only the fingertips can say so before the lift
+    frames, boxes, hands = _scene(approach_px=0.0)  # the fingers on the object from frame 0
+    det = HandObjectDetector(model=FakeHandModel(hands), params=p).detect(frames, list(range(T)))
+    assert [d.hands[0].state for d in det] == ["portable"] * T
+    frames, boxes, hands = _scene(approach_px=30.0)  # coming in from well off the object
+    det = HandObjectDetector(model=FakeHandModel(hands), params=p).detect(frames, list(range(T)))
+    states = [d.hands[0].state for d in det]
+    assert states[:GRASP - 2] == ["none"] * (GRASP - 2) and set(states[GRASP - 1:]) == {"portable"}, states

@@ -23,7 +23,9 @@ model is installed, else the colour detector "offline").
    box carried along by the hand's similarity after the grasp, and back through the camera
    before it (the object rests in the world until the hand takes it).
 5. Contact: the hand holding it is "portable" from `contact_lead` frames before the grasp on,
-   with offset = object centre - hand centre; other hands "none".
+   and on any earlier frame where a grip fingertip already lies on the object's box (the touch
+   often comes well before the lift), with offset = object centre - hand centre; other hands
+   "none".
 A clip where nothing at the fingertips ever moves with the hand (a pressed button, a touched
 wall) gets hands but no object: the detect stage makes that clip an error row (`no_contact`).
 """
@@ -71,7 +73,8 @@ class HandObjectParams:
     min_object_frac: float = 0.15  # smallest object: this x scale^2 pixels
     colour_k: float = 2.5  # hand colour: within colour_k robust sigmas on each YCrCb channel
     blur_sigma: float = 1.0
-    contact_lead: int = 2
+    contact_lead: int = 2  # in contact from this many frames before the grasp (the lift) on, and
+    touch_frac: float = 0.1  # ... wherever a grip fingertip is within this x hand scale of the object's box
     confirm_share: float = 0.5  # the grasp: found again in this share of the decided frames after
 
 
@@ -136,7 +139,9 @@ class HandObjectDetector:
                     continue
                 hb = landmark_box(pose.landmarks, size=(W, H))
                 state, offset = "none", (0.0, 0.0)
-                if obj is not None and j == holder and grasp is not None and k >= grasp - self.p.contact_lead:
+                touching = grasp is not None and (k >= grasp - self.p.contact_lead
+                                                  or tips_touch(pose.landmarks, obj, self.p.touch_frac))
+                if obj is not None and j == holder and touching:
                     state = "portable"
                     offset = (obj.center[0] - hb.center[0], obj.center[1] - hb.center[1])
                 lm = tuple((float(x), float(y)) for x, y in pose.landmarks)
@@ -144,6 +149,19 @@ class HandObjectDetector:
             objs = (DetObject(obj, 1.0),) if obj is not None else ()
             out.append(FrameDetections(int(idx), tuple(hands), objs))
         return out
+
+
+def tips_touch(lm: np.ndarray, box: Box | None, reach_frac: float) -> bool:
+    """Whether a fingertip of the grip (thumb, index, middle) lies on the box grown by reach_frac
+    x the hand's scale: before the object moves, the hand already touches it (t_inter is often
+    the touch, and the lift comes a few frames later)."""
+    if box is None:
+        return False
+    r = reach_frac * hand_scale(lm)
+    tips = np.asarray(lm, dtype=np.float64).reshape(-1, 2)[[4, 8, 12]]  # (3, 2)
+    inside = ((tips[:, 0] >= box.x1 - r) & (tips[:, 0] <= box.x2 + r)
+              & (tips[:, 1] >= box.y1 - r) & (tips[:, 1] <= box.y2 + r))
+    return bool(inside.any())
 
 
 def model_frames(T: int, first: int, focus: int | None, times: Sequence[float] | None,
