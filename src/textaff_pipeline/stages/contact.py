@@ -15,13 +15,12 @@ the skin rule); "langsam" is the paper's Lang-SAM, prompted with "hand" or the t
 
 from __future__ import annotations
 
-import inspect
 from typing import Sequence
 
 import numpy as np
 
 from ..types import ClipError, ClipRef, ClipState
-from ..backends.registry import create_from_config
+from ..backends.registry import accepted_kwargs, create_from_config
 from ..backends.segment import grow_box
 from ..vision.contact import contact_heatmap, contact_region
 from ..vision.handpose import interacting_hand
@@ -63,10 +62,6 @@ class ContactStage:
         self.cfg = ctx.config.contact
         # the tool hint is grown here (when no tool box is detected), not in the segmenter
         self.segmenter = create_from_config("segmenter", ctx.config.segment, tool_grow=0.0)
-        try:
-            self._takes_landmarks = "landmarks" in inspect.signature(self.segmenter.segment).parameters
-        except (TypeError, ValueError):
-            self._takes_landmarks = False
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -80,10 +75,9 @@ class ContactStage:
             hint = state.tool_box or grow_box(state.hand_box, cfg.tool_grow)
         else:
             prompt, hint = "hand", state.hand_box
-        extra = {}
         hand = interacting_hand(state)
-        if hand is not None and hand.landmarks is not None and self._takes_landmarks:
-            extra["landmarks"] = hand.landmark_array()  # (21, 2)
+        lm = None if hand is None else hand.landmark_array()  # (21, 2) from a hand model, if any
+        extra = accepted_kwargs(self.segmenter.segment, {"landmarks": lm}) if lm is not None else {}
         region_src = self.segmenter.segment(rgb, prompt, hint, hand_box=state.hand_box,
                                             object_box=state.object_box, **extra)  # (H, W) bool
         state.hand_mask = region_src

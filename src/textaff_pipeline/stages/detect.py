@@ -19,28 +19,18 @@ backend's detections on those frames, after the backend's are checked against th
 
 from __future__ import annotations
 
-import inspect
 from typing import Any, Mapping, Sequence
 
 from ..backends.detections_formats import load_detections
 from ..backends.detections_io import detections_for_frames, detections_for_times, scale_detections
 from ..backends.available import raw_video_detector
-from ..backends.registry import BackendUnavailable, UnknownBackend, create_from_config
+from ..backends.registry import BackendUnavailable, UnknownBackend, accepted_kwargs, create_from_config
 from ..types import ClipError, ClipRef, ClipState, FrameDetections
 from ..vision import annotated_boxes
 from ..vision.handobj import held_tool, interacting_pair
 from .base import StageContext
 
 FILE = "file"
-
-
-def _takes(fn: Any, name: str) -> bool:
-    """Whether a backend's method accepts the keyword `name` (optional extensions of the narrow
-    interface, e.g. the hand detector's `focus`)."""
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 class DetectStage:
@@ -104,8 +94,8 @@ class DetectStage:
             state.detections = self._file_detections(state)
         else:
             det = self._detector(backend)
-            extra = {k: v for k, v in (("focus", state.i_inter), ("times", state.frame_times))
-                     if _takes(det.detect, k)}
+            # optional extensions of the narrow interface (the hand detector's), when accepted
+            extra = accepted_kwargs(det.detect, {"focus": state.i_inter, "times": state.frame_times})
             dets = list(det.detect(state.frames, state.frame_indices, **extra))
             if len(dets) != len(state.frames):
                 raise ClipError("detector_failed", f"detector {backend!r} returned {len(dets)} frames "

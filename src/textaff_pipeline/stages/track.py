@@ -22,12 +22,11 @@ window placed from the guide alone in most frames is flagged `track_guide_only`.
 
 from __future__ import annotations
 
-import inspect
 from typing import Sequence
 
 import numpy as np
 
-from ..backends.registry import create_from_config
+from ..backends.registry import accepted_kwargs, create_from_config
 from ..types import ClipError, ClipRef, ClipState, Hand
 from ..vision.handpose import apply_similarity, hand_scale, interacting_hand, similarity_between
 from ..vision.homography import project_points
@@ -110,10 +109,6 @@ class TrackStage:
         self.cfg = ctx.config.track
         self.window = ctx.config.frames.track_seconds
         self.tracker = create_from_config("tracker", self.cfg)
-        try:
-            self._takes_guess = "guess" in inspect.signature(self.tracker.track).parameters
-        except (TypeError, ValueError):
-            self._takes_guess = False
 
     def prepare(self, refs: Sequence[ClipRef]) -> None:
         pass
@@ -152,10 +147,8 @@ class TrackStage:
             for j, S in enumerate(motions):
                 if S is not None:
                     guess[j] = apply_similarity(S, pts0)
-        if guess is not None and self._takes_guess:
-            tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0, guess=guess)
-        else:
-            tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0)  # (T, N, 2), (T, N)
+        extra = accepted_kwargs(self.tracker.track, {"guess": guess}) if guess is not None else {}
+        tracks, visible = self.tracker.track(state.frames[ti:te + 1], pts0, **extra)  # (T, N, 2), (T, N)
         state.track_inter = tracks
         # Work in F_obs, where the background stands still and the object moves rigidly in the
         # plane (a similarity explains it exactly). Tracks that stay put there are background the
