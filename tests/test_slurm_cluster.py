@@ -147,13 +147,15 @@ def test_contract_on_a_real_cluster(slurm_cluster, hooks, contract_data, contrac
     assert [u.name for u in pending_units(layout, chash)] == [FAILING_UNIT]
     monkeypatch.setenv(slow_clips.SLOW_ENV, "0")
 
-    # 4. the next launch finishes it, through a time limit: its one-minute task is slowed past the
+    # 4. the next launch finishes it, through a time limit: its two-minute task is slowed past the
     # limit, USR2 comes before it, submitit checkpoints and requeues it, the requeued run finishes
     hooks.write_text("150")
     starts = _log_count(layout, FAILING_UNIT, f"unit {FAILING_UNIT}: 1 clips")
     # (a requeue takes the task out of the queue for a moment and the requeued run starts with no
     # heartbeat yet: on a loaded machine that outlasts the 15 s above, so this launch waits longer)
-    limited = create_executor(ExecutorConfig(kind="slurm", slurm=_settings(time_min=1, signal_delay_s=30,
+    # (a two-minute limit with USR2 a minute before it: with one minute and 30 s, a worker still
+    # importing on a loaded machine had no handler yet, and USR2 killed it instead of requeueing)
+    limited = create_executor(ExecutorConfig(kind="slurm", slurm=_settings(time_min=2, signal_delay_s=60,
                                                                            gone_after_s=90)))
     with _no_requeue_delay():
         res, prob = run_with_retries(limited, layout.root, pending_units(layout, chash))
